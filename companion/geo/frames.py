@@ -1,0 +1,83 @@
+"""Frame conversions: the one place where ENU, NED and WGS84 meet.
+
+The planner works in a local ENU frame in metres whose origin is a world's geodetic origin
+(lat, lon, AMSL altitude); MAVLink local positions are NED about the autopilot's EKF origin.
+Conversions use pymap3d's tangent-plane transforms on the WGS84 ellipsoid. Altitudes are AMSL
+throughout (the DEM and MAVLink ``GLOBAL_POSITION_INT.alt`` are both MSL); feeding AMSL into
+pymap3d's ellipsoidal ``h`` for both the point and the origin gives a ~1e-5 relative scale
+error, negligible at km scale (reference/autopilot-and-ecosystem.md section 7).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pymap3d
+
+__all__ = ["GeoOrigin", "enu_to_ned", "ned_to_enu"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class GeoOrigin:
+    """Geodetic origin of a local tangent frame: latitude/longitude in degrees, AMSL metres."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+
+    def enu_to_geodetic(
+        self, east_m: npt.ArrayLike, north_m: npt.ArrayLike, up_m: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Local ENU metres -> (lat_deg, lon_deg, alt_amsl_m)."""
+        lat, lon, alt = pymap3d.enu2geodetic(
+            np.asarray(east_m, float),
+            np.asarray(north_m, float),
+            np.asarray(up_m, float),
+            self.lat_deg,
+            self.lon_deg,
+            self.alt_amsl_m,
+        )
+        return np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)
+
+    def geodetic_to_enu(
+        self, lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike, alt_amsl_m: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(lat_deg, lon_deg, alt_amsl_m) -> local ENU metres."""
+        e, n, u = pymap3d.geodetic2enu(
+            np.asarray(lat_deg, float),
+            np.asarray(lon_deg, float),
+            np.asarray(alt_amsl_m, float),
+            self.lat_deg,
+            self.lon_deg,
+            self.alt_amsl_m,
+        )
+        return np.asarray(e, float), np.asarray(n, float), np.asarray(u, float)
+
+    def ned_to_geodetic(
+        self, north_m: npt.ArrayLike, east_m: npt.ArrayLike, down_m: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Local NED metres -> (lat_deg, lon_deg, alt_amsl_m)."""
+        return self.enu_to_geodetic(east_m, north_m, -np.asarray(down_m, float))
+
+    def geodetic_to_ned(
+        self, lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike, alt_amsl_m: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(lat_deg, lon_deg, alt_amsl_m) -> local NED metres."""
+        e, n, u = self.geodetic_to_enu(lat_deg, lon_deg, alt_amsl_m)
+        return n, e, -u
+
+
+def enu_to_ned(v_enu: npt.ArrayLike) -> FloatArray:
+    """Swap a vector (or ``(..., 3)`` array) from ENU to NED: (e, n, u) -> (n, e, -u)."""
+    v = np.asarray(v_enu, dtype=float)
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+
+
+def ned_to_enu(v_ned: npt.ArrayLike) -> FloatArray:
+    """Swap a vector (or ``(..., 3)`` array) from NED to ENU: (n, e, d) -> (e, n, -d)."""
+    v = np.asarray(v_ned, dtype=float)
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
