@@ -1,0 +1,43 @@
+"""Cartesian PSO baseline: the swarm core on node-coordinate encodings ``(x, y, z)``.
+
+Source: ``reference/spso.md`` section 8 (the third-party ``PSO_MAIN.m`` built on the SPSO
+framework): decision variables are the node coordinates, velocity limit ``0.5 * range`` (set by
+the problem), ``w = 1`` damped by 0.98 per iteration, ``c1 = c2 = 1.5``, velocity mirroring and
+position clamping as in SPSO, repeated whole initialisation passes. In the paper setting
+(paper section 3.5) the same loop runs with inertia linear 0.7 -> 0.1, ``eta1 = 1.3``,
+``eta2 = 1.5`` and population 1000 (``[pso.paper]`` in ``companion/params/planner.toml``).
+
+Deviations: those of the shared core (``companion/planning/swarm.py``): synchronous global
+best, ``cost_history[k]`` = best after iteration ``k``, block random draws, stop after
+``max_init_passes`` failed initialisation passes.
+"""
+
+from __future__ import annotations
+
+from companion.planning.problem import OptimResult, SearchProblem
+from companion.planning.swarm import ProgressCallback, SwarmParams, run_swarm
+
+__all__ = ["PsoParams", "run_pso"]
+
+
+class PsoParams(SwarmParams, kw_only=True, forbid_unknown_fields=True):
+    """Cartesian PSO parameters; defaults = the reference setting (``[pso]`` in planner.toml)."""
+
+
+def run_pso(
+    problem: SearchProblem,
+    params: PsoParams | None = None,
+    *,
+    seed: int | None = None,
+    progress: ProgressCallback | None = None,
+) -> OptimResult:
+    """Cartesian PSO on ``problem`` (usually an ``(x, y, z)`` encoding); initial positions
+    uniform in the search box ``problem.lo/hi``."""
+    return run_swarm(
+        problem,
+        params if params is not None else PsoParams(),
+        algorithm="pso",
+        seed=seed,
+        init_box=(problem.lo, problem.hi),
+        progress=progress,
+    )
