@@ -1,0 +1,459 @@
+"""Sans-I/O MAVLink mission protocol: upload, download and clear as state machines.
+
+Source: MAVLink mission microservice (mavlink/mavlink-devguide:en/services/mission.md), as
+summarised in reference/autopilot-and-ecosystem.md section 3.1 (message sequences, "the
+vehicle drives the sequence", timeouts 1500 ms default and 250 ms per item, max 5 retries,
+cancel with ``MISSION_ACK(OPERATION_CANCELLED)``), 3.4 (``MAV_MISSION_RESULT``) and 3.5 plus
+"Observed ArduCopter SITL behaviour" (ArduPilot requests items with ``MISSION_REQUEST`` even
+though it accepts ``MISSION_ITEM_INT``; seq 0 is home; floats are rounded on storage).
+
+A transfer is fed received messages (``on_message``) and clock ticks (``tick``) in seconds of
+any monotonic clock; both return the messages to send. ``done`` / ``error`` / ``items`` report
+the outcome. No asyncio, no sockets: :mod:`companion.mavlink.mission_client` drives it.
+
+Deviations / choices:
+* Items are always sent as ``MISSION_ITEM_INT`` (also in answer to a plain ``MISSION_REQUEST``,
+  as ArduPilot and PX4 both accept), unless ``reply_plain_to_plain_request`` is set.
+* The retry counter counts consecutive timeouts *without progress*; any newly requested
+  (upload) or received (download) item resets it, so the bound is per item.
+* Downloads request with ``MISSION_REQUEST_INT``, and accept a float ``MISSION_ITEM`` reply too.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.errors import LinkError
+
+__all__ = [
+    "MissionItem",
+    "MissionTimeouts",
+    "MissionUpload",
+    "MissionDownload",
+    "MissionClear",
+    "mission_result_text",
+    "compare_missions",
+]
+
+M = mavlink2
+
+_RESULT_HINTS = {
+    M.MAV_MISSION_ERROR: "generic error, or the vehicle is not accepting missions right now",
+    M.MAV_MISSION_UNSUPPORTED_FRAME: "an item uses a coordinate frame the vehicle rejects "
+    "(PX4 rejects terrain frames)",
+    M.MAV_MISSION_UNSUPPORTED: "an item uses a command the vehicle does not support",
+    M.MAV_MISSION_NO_SPACE: "the mission does not fit in the vehicle's storage",
+    M.MAV_MISSION_INVALID: "an item has an invalid parameter",
+    M.MAV_MISSION_INVALID_PARAM1: "param1 of an item is invalid",
+    M.MAV_MISSION_INVALID_PARAM2: "param2 of an item is invalid",
+    M.MAV_MISSION_INVALID_PARAM3: "param3 of an item is invalid",
+    M.MAV_MISSION_INVALID_PARAM4: "param4 of an item is invalid",
+    M.MAV_MISSION_INVALID_PARAM5_X: "x / latitude of an item is invalid",
+    M.MAV_MISSION_INVALID_PARAM6_Y: "y / longitude of an item is invalid",
+    M.MAV_MISSION_INVALID_PARAM7: "z / altitude of an item is invalid",
+    M.MAV_MISSION_INVALID_SEQUENCE: "an item arrived out of sequence",
+    M.MAV_MISSION_DENIED: "the vehicle does not accept mission commands from us (busy or denied)",
+    M.MAV_MISSION_OPERATION_CANCELLED: "the vehicle cancelled the transfer",
+}
+
+
+def mission_result_text(result: int) -> str:
+    """``MAV_MISSION_RESULT`` value -> "NAME (explanation)"."""
+    entry = M.enums["MAV_MISSION_RESULT"].get(int(result))
+    name = entry.name if entry is not None else f"MAV_MISSION_RESULT({result})"
+    hint = _RESULT_HINTS.get(int(result)) or (entry.description if entry else "unknown result")
+    return f"{name} ({hint})"
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItem:
+    """One ``MISSION_ITEM_INT``: x/y are lat/lon * 1e7 in global frames, z metres."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int = 0
+    autocontinue: int = 1
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int = 0
+    y: int = 0
+    z: float = 0.0
+    mission_type: int = M.MAV_MISSION_TYPE_MISSION
+
+    def to_message(self, target_system: int, target_component: int) -> Any:
+        return M.MAVLink_mission_item_int_message(
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            self.mission_type,
+        )
+
+    def to_float_message(self, target_system: int, target_component: int) -> Any:
+        scale = 1e-7 if self.frame in _GLOBAL_INT_LIKE else 1e-4
+        return M.MAVLink_mission_item_message(
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x * scale,
+            self.y * scale,
+            self.z,
+            self.mission_type,
+        )
+
+    @classmethod
+    def from_message(cls, msg: Any) -> MissionItem:
+        """From ``MISSION_ITEM_INT`` or a float ``MISSION_ITEM``."""
+        x, y = msg.x, msg.y
+        if msg.get_type() == "MISSION_ITEM":
+            scale = 1e7 if msg.frame in _GLOBAL_INT_LIKE else 1e4
+            x, y = round(x * scale), round(y * scale)
+        return cls(
+            seq=msg.seq,
+            frame=msg.frame,
+            command=msg.command,
+            current=msg.current,
+            autocontinue=msg.autocontinue,
+            param1=msg.param1,
+            param2=msg.param2,
+            param3=msg.param3,
+            param4=msg.param4,
+            x=int(x),
+            y=int(y),
+            z=msg.z,
+            mission_type=getattr(msg, "mission_type", 0),
+        )
+
+
+_GLOBAL_INT_LIKE = frozenset({0, 3, 5, 6, 10, 11})
+
+
+@dataclass(frozen=True, slots=True)
+class MissionTimeouts:
+    """Protocol timing (seconds of the driving clock) and the retry bound."""
+
+    default_s: float = 1.5
+    item_s: float = 0.25
+    max_retries: int = 5
+
+
+@dataclass(slots=True)
+class _Base:
+    target_system: int
+    target_component: int
+    own_system: int = 0
+    mission_type: int = M.MAV_MISSION_TYPE_MISSION
+    timeouts: MissionTimeouts = field(default_factory=MissionTimeouts)
+    done: bool = False
+    error: LinkError | None = None
+    deadline_s: float = math.inf
+    retries: int = 0
+    total_retries: int = 0
+    ignored: int = 0
+    name: str = "mission"
+
+    def _ours(self, msg: Any) -> bool:
+        """From our target, addressed to us (or broadcast), of our mission type."""
+        if msg.get_srcSystem() != self.target_system:
+            return False
+        ts = getattr(msg, "target_system", 0)
+        if self.own_system and ts not in (0, self.own_system):
+            return False
+        return getattr(msg, "mission_type", 0) == self.mission_type
+
+    def _fail(self, text: str) -> None:
+        self.done = True
+        self.error = LinkError(text)
+        self.deadline_s = math.inf
+
+    def _succeed(self) -> None:
+        self.done = True
+        self.deadline_s = math.inf
+
+    def _ack(self, result: int) -> Any:
+        return M.MAVLink_mission_ack_message(
+            self.target_system, self.target_component, result, self.mission_type
+        )
+
+    def _timeout(self, now_s: float, what: str) -> bool:
+        """Count a timeout; False (and failed) once retries are exhausted."""
+        self.retries += 1
+        self.total_retries += 1
+        if self.retries > self.timeouts.max_retries:
+            self._fail(
+                f"{self.name}: no answer from the vehicle after {self.timeouts.max_retries} "
+                f"retries (waiting for {what})"
+            )
+            return False
+        return True
+
+    def tick(self, now_s: float) -> list[Any]:
+        if self.done or now_s < self.deadline_s:
+            return []
+        return self._on_timeout(now_s)
+
+    def _on_timeout(self, now_s: float) -> list[Any]:
+        raise NotImplementedError
+
+
+@dataclass(slots=True)
+class MissionUpload(_Base):
+    """Upload ``items`` (seq 0..n-1, no gaps). Feed MISSION_REQUEST[_INT] and MISSION_ACK."""
+
+    items: Sequence[MissionItem] = ()
+    reply_plain_to_plain_request: bool = False
+    highest_requested: int = -1
+    last_sent: int | None = None
+    requests_int: int = 0
+    requests_plain: int = 0
+
+    def __post_init__(self) -> None:
+        self.name = "mission upload"
+        for i, it in enumerate(self.items):
+            if it.seq != i:
+                raise ValueError(f"mission items must be numbered 0..n-1, item {i} has {it.seq}")
+        self.items = [replace(it, mission_type=self.mission_type) for it in self.items]
+
+    def _count(self) -> Any:
+        return M.MAVLink_mission_count_message(
+            self.target_system, self.target_component, len(self.items), self.mission_type
+        )
+
+    def start(self, now_s: float) -> list[Any]:
+        self.deadline_s = now_s + self.timeouts.default_s
+        return [self._count()]
+
+    def on_message(self, msg: Any, now_s: float) -> list[Any]:
+        if self.done or not self._ours(msg):
+            return []
+        mtype = msg.get_type()
+        if mtype in ("MISSION_REQUEST", "MISSION_REQUEST_INT"):
+            seq = int(msg.seq)
+            if not 0 <= seq < len(self.items):
+                self.ignored += 1
+                return []
+            if mtype == "MISSION_REQUEST_INT":
+                self.requests_int += 1
+            else:
+                self.requests_plain += 1
+            if seq > self.highest_requested:
+                self.highest_requested = seq
+                self.retries = 0
+            self.last_sent = seq
+            self.deadline_s = now_s + self.timeouts.item_s
+            item = self.items[seq]
+            if mtype == "MISSION_REQUEST" and self.reply_plain_to_plain_request:
+                return [item.to_float_message(self.target_system, self.target_component)]
+            return [item.to_message(self.target_system, self.target_component)]
+        if mtype == "MISSION_ACK":
+            if msg.type == M.MAV_MISSION_ACCEPTED:
+                if not self.items or self.highest_requested == len(self.items) - 1:
+                    self._succeed()
+                else:
+                    self.ignored += 1  # stale ACK of an earlier transfer
+                return []
+            where = (
+                f" after item {self.last_sent} of {len(self.items)}"
+                if self.last_sent is not None
+                else ""
+            )
+            self._fail(f"mission upload rejected{where}: {mission_result_text(msg.type)}")
+        return []
+
+    def _on_timeout(self, now_s: float) -> list[Any]:
+        waiting = (
+            "the first MISSION_REQUEST"
+            if self.last_sent is None
+            else f"the request after item {self.last_sent}"
+        )
+        if not self._timeout(now_s, waiting):
+            return [self._ack(M.MAV_MISSION_OPERATION_CANCELLED)]
+        if self.last_sent is None:
+            self.deadline_s = now_s + self.timeouts.default_s
+            return [self._count()]
+        self.deadline_s = now_s + self.timeouts.item_s
+        return [self.items[self.last_sent].to_message(self.target_system, self.target_component)]
+
+
+@dataclass(slots=True)
+class MissionDownload(_Base):
+    """Download the vehicle's mission into ``items``. Feed MISSION_COUNT, MISSION_ITEM[_INT]."""
+
+    count: int | None = None
+    items: list[MissionItem] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.name = "mission download"
+
+    def _request_list(self) -> Any:
+        return M.MAVLink_mission_request_list_message(
+            self.target_system, self.target_component, self.mission_type
+        )
+
+    def _request(self, seq: int) -> Any:
+        return M.MAVLink_mission_request_int_message(
+            self.target_system, self.target_component, seq, self.mission_type
+        )
+
+    def start(self, now_s: float) -> list[Any]:
+        self.deadline_s = now_s + self.timeouts.default_s
+        return [self._request_list()]
+
+    def on_message(self, msg: Any, now_s: float) -> list[Any]:
+        if self.done or not self._ours(msg):
+            return []
+        mtype = msg.get_type()
+        if mtype == "MISSION_COUNT":
+            if self.count is not None:
+                self.ignored += 1  # duplicate answer to a resent REQUEST_LIST
+                return []
+            self.count = int(msg.count)
+            self.retries = 0
+            if self.count == 0:
+                self._succeed()
+                return [self._ack(M.MAV_MISSION_ACCEPTED)]
+            self.deadline_s = now_s + self.timeouts.item_s
+            return [self._request(0)]
+        if mtype in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            if self.count is None or msg.seq != len(self.items):
+                self.ignored += 1
+                return []
+            self.items.append(MissionItem.from_message(msg))
+            self.retries = 0
+            if len(self.items) == self.count:
+                self._succeed()
+                return [self._ack(M.MAV_MISSION_ACCEPTED)]
+            self.deadline_s = now_s + self.timeouts.item_s
+            return [self._request(len(self.items))]
+        if mtype == "MISSION_ACK" and msg.type != M.MAV_MISSION_ACCEPTED:
+            self._fail(f"mission download refused: {mission_result_text(msg.type)}")
+        return []
+
+    def _on_timeout(self, now_s: float) -> list[Any]:
+        if self.count is None:
+            if not self._timeout(now_s, "MISSION_COUNT"):
+                return [self._ack(M.MAV_MISSION_OPERATION_CANCELLED)]
+            self.deadline_s = now_s + self.timeouts.default_s
+            return [self._request_list()]
+        seq = len(self.items)
+        if not self._timeout(now_s, f"item {seq} of {self.count}"):
+            return [self._ack(M.MAV_MISSION_OPERATION_CANCELLED)]
+        self.deadline_s = now_s + self.timeouts.item_s
+        return [self._request(seq)]
+
+
+@dataclass(slots=True)
+class MissionClear(_Base):
+    """MISSION_CLEAR_ALL -> MISSION_ACK."""
+
+    def __post_init__(self) -> None:
+        self.name = "mission clear"
+
+    def _clear(self) -> Any:
+        return M.MAVLink_mission_clear_all_message(
+            self.target_system, self.target_component, self.mission_type
+        )
+
+    def start(self, now_s: float) -> list[Any]:
+        self.deadline_s = now_s + self.timeouts.default_s
+        return [self._clear()]
+
+    def on_message(self, msg: Any, now_s: float) -> list[Any]:
+        if self.done or not self._ours(msg) or msg.get_type() != "MISSION_ACK":
+            return []
+        if msg.type == M.MAV_MISSION_ACCEPTED:
+            self._succeed()
+        else:
+            self._fail(f"mission clear rejected: {mission_result_text(msg.type)}")
+        return []
+
+    def _on_timeout(self, now_s: float) -> list[Any]:
+        if not self._timeout(now_s, "MISSION_ACK"):
+            return []
+        self.deadline_s = now_s + self.timeouts.default_s
+        return [self._clear()]
+
+
+# --------------------------------------------------------------------------- verification
+
+_FRAME_EQUIV = {0: 5, 3: 6, 10: 11}
+_NO_LOCATION_FRAMES = frozenset({M.MAV_FRAME_MISSION})
+
+
+def _feq(a: float, b: float, abs_tol: float, nan_is_zero: bool) -> bool:
+    if nan_is_zero:
+        a = 0.0 if math.isnan(a) else a
+        b = 0.0 if math.isnan(b) else b
+    if math.isnan(a) or math.isnan(b):
+        return math.isnan(a) and math.isnan(b)
+    return math.isclose(a, b, rel_tol=1e-6, abs_tol=abs_tol)
+
+
+def compare_missions(
+    sent: Sequence[MissionItem],
+    received: Sequence[MissionItem],
+    *,
+    skip_seq0: bool = False,
+    param_tol: float = 1e-4,
+    z_tol: float = 1e-3,
+    nan_is_zero: bool = False,
+    compare_params: bool = True,
+) -> list[str]:
+    """Differences between an uploaded and a downloaded mission (empty = equal).
+
+    Commands and lat/lon int32 must match exactly; z and params within tolerances (ArduPilot
+    stores altitudes in cm and some params as integers, and turns NaN into 0: use
+    ``z_tol=0.011, param_tol=1.0, nan_is_zero=True, skip_seq0=True`` there).
+    """
+    diffs: list[str] = []
+    if len(sent) != len(received):
+        return [f"count differs: sent {len(sent)}, read back {len(received)}"]
+    for a, b in zip(sent, received, strict=True):
+        if skip_seq0 and a.seq == 0:
+            continue
+        pre = f"item {a.seq}"
+        if a.command != b.command:
+            diffs.append(f"{pre}: command {a.command} != {b.command}")
+            continue
+        location = (
+            a.frame not in _NO_LOCATION_FRAMES and a.command != M.MAV_CMD_NAV_RETURN_TO_LAUNCH
+        )
+        if location:
+            fa, fb = _FRAME_EQUIV.get(a.frame, a.frame), _FRAME_EQUIV.get(b.frame, b.frame)
+            if fa != fb:
+                diffs.append(f"{pre}: frame {a.frame} != {b.frame}")
+            if (a.x, a.y) != (b.x, b.y):
+                diffs.append(f"{pre}: lat/lon {a.x},{a.y} != {b.x},{b.y}")
+            if not _feq(a.z, b.z, z_tol, nan_is_zero):
+                diffs.append(f"{pre}: z {a.z} != {b.z}")
+        for k in ("param1", "param2", "param3", "param4") if compare_params else ():
+            va, vb = getattr(a, k), getattr(b, k)
+            if not _feq(va, vb, param_tol, nan_is_zero):
+                diffs.append(f"{pre}: {k} {va} != {vb}")
+    return diffs
