@@ -1,0 +1,600 @@
+"""Versioned JSON messages exchanged on the bus, and their validation on receipt.
+
+Source: DESIGN.md section 6 (versioned JSON with ``ts``, ``seq``, explicit frame and units;
+bad messages are rejected with a logged reason and a counter, never crash the service) and
+reference/autopilot-and-ecosystem.md section 6.3 (topic and payload conventions: Homie's
+retained state with a ``lost`` last will, Sparkplug B's timestamp + sequence number, DJI's
+request/reply correlation ids, SI units with unit suffixes in keys). docs/mqtt.md documents
+every message with a JSON example.
+
+Every message is a frozen ``msgspec.Struct`` in one tagged union on the ``type`` field and
+carries ``v`` (schema version, :data:`SCHEMA_VERSION`), ``ts`` (UTC epoch seconds when the
+message was produced) and ``seq`` (per-producer sequence number, for loss/reordering
+detection). Vectors are tuples, so a decoded message can be shared by several consumers.
+Unknown fields are ignored (forward compatible additions); a breaking change bumps ``v``.
+
+:func:`decode_message` turns raw bytes into a message or raises :class:`MessageRejected`
+with one of :data:`REJECT_REASONS`; it never raises anything else. :class:`Validator` wraps
+it with per-type freshness limits (:class:`ValidationParams`) and counts rejects per reason.
+:func:`encode_message` refuses to send what a receiver would reject (NaN/inf, negative radii).
+This module is pure (no asyncio, no sockets).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Annotated, Any, ClassVar, Literal, TypeAlias
+
+import msgspec
+
+from companion.errors import CompanionError
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "REJECT_REASONS",
+    "Frame",
+    "MessageKind",
+    "VehicleId",
+    "MessageRejected",
+    "Obstacle",
+    "ObstacleReport",
+    "Telemetry",
+    "BusStats",
+    "Status",
+    "GoalLatLon",
+    "GoalEnu",
+    "GoalScenario",
+    "Goal",
+    "MissionRequest",
+    "PlanSummary",
+    "MissionAck",
+    "COMMAND_NAMES",
+    "CommandName",
+    "Command",
+    "CommandReply",
+    "Message",
+    "MESSAGE_TYPES",
+    "SERVICE_STATES",
+    "TERMINAL_OK_STATES",
+    "TERMINAL_FAIL_STATES",
+    "ValidationParams",
+    "Validator",
+    "decode_message",
+    "encode_message",
+    "check_message",
+    "check_age",
+    "kind_of",
+    "now_utc_s",
+]
+
+SCHEMA_VERSION = 1
+"""Version of the message schema in this module; messages with another ``v`` are rejected."""
+
+REJECT_REASONS: tuple[str, ...] = (
+    "oversized",  # payload longer than max_bytes
+    "malformed",  # not UTF-8 JSON
+    "schema",  # JSON, but not an object of a known shape (missing/extra-typed fields)
+    "version",  # ``v`` is not SCHEMA_VERSION
+    "unknown_type",  # ``type`` names no message
+    "unexpected_type",  # a valid message, but not the one expected on this topic
+    "non_finite",  # NaN or +-inf anywhere
+    "invalid_value",  # a value outside its range (negative radius, latitude > 90, ...)
+    "stale",  # ts older than the freshness limit
+    "future",  # ts further in the future than the allowed clock skew
+    "topic_mismatch",  # vehicle_id in the payload differs from the topic's vehicle
+)
+"""Every ``MessageRejected.reason`` value, in the order the checks run."""
+
+Frame: TypeAlias = Literal["ENU", "NED"]
+MessageKind: TypeAlias = Literal[
+    "status",
+    "telemetry",
+    "obstacles",
+    "mission_request",
+    "mission_ack",
+    "command",
+    "command_reply",
+]
+
+VehicleId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.\-]{1,64}$")]
+"""A vehicle id is one MQTT topic level: 1-64 of ``A-Z a-z 0-9 _ . -``."""
+
+_Id = Annotated[str, msgspec.Meta(min_length=1, max_length=128)]
+_Text = Annotated[str, msgspec.Meta(max_length=1024)]
+_Count = Annotated[int, msgspec.Meta(ge=0)]
+Vec3 = tuple[float, float, float]
+_OptionValue = str | int | float | bool
+_Options = dict[Annotated[str, msgspec.Meta(max_length=64)], _OptionValue]
+
+
+class MessageRejected(CompanionError):
+    """A received payload was refused; ``reason`` is one of :data:`REJECT_REASONS`."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+        self.detail = detail
+
+    def __repr__(self) -> str:
+        return f"MessageRejected({self.reason!r}, {self.detail!r})"
+
+
+def now_utc_s() -> float:
+    """UTC epoch seconds (``time.time()``): the ``ts`` of a message produced now."""
+    return time.time()
+
+
+class _Message(msgspec.Struct, kw_only=True, frozen=True, tag_field="type"):
+    """Envelope fields shared by every message."""
+
+    v: int = SCHEMA_VERSION
+    ts: float
+    seq: _Count = 0
+
+    def _invalid(self) -> str | None:
+        """Range checks msgspec types cannot express; returns a detail string or None."""
+        return None
+
+
+class Obstacle(msgspec.Struct, kw_only=True, frozen=True):
+    """One tracked obstacle: centre, velocity and bounding radius in the report's frame.
+
+    ``shape`` "sphere" uses ``radius_m``; "ellipsoid" also gives ``semi_axes_m`` (along the
+    frame's axes), and ``radius_m`` is then its bounding sphere.
+    """
+
+    id: _Id
+    position_m: Vec3
+    velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
+    radius_m: float
+    shape: Literal["sphere", "ellipsoid"] = "sphere"
+    semi_axes_m: Vec3 | None = None
+
+    def _invalid(self) -> str | None:
+        if self.radius_m < 0:
+            return f"obstacle {self.id!r}: radius_m must be >= 0, got {self.radius_m}"
+        if self.shape == "ellipsoid" and self.semi_axes_m is None:
+            return f"obstacle {self.id!r}: shape 'ellipsoid' needs semi_axes_m"
+        if self.semi_axes_m is not None and min(self.semi_axes_m) <= 0:
+            return f"obstacle {self.id!r}: semi_axes_m must be > 0, got {self.semi_axes_m}"
+        return None
+
+
+class ObstacleReport(_Message, tag="obstacles", frozen=True):
+    """Obstacles detected within ``sensor_range_m`` of the vehicle (topic ``.../obstacles``).
+
+    ``stamp_s`` is the UTC epoch time of the detection (``ts`` is the publication time).
+    """
+
+    vehicle_id: VehicleId
+    frame: Frame
+    sensor_range_m: float
+    stamp_s: float
+    obstacles: tuple[Obstacle, ...] = ()
+
+    def _invalid(self) -> str | None:
+        if not self.sensor_range_m > 0:
+            return f"sensor_range_m must be > 0, got {self.sensor_range_m}"
+        ids = [o.id for o in self.obstacles]
+        if len(set(ids)) != len(ids):
+            return "obstacle ids must be unique within a report"
+        for obstacle in self.obstacles:
+            bad = obstacle._invalid()
+            if bad:
+                return bad
+        return None
+
+
+def _check_geodetic(lat_deg: float, lon_deg: float) -> str | None:
+    if not -90.0 <= lat_deg <= 90.0:
+        return f"lat_deg must be in [-90, 90], got {lat_deg}"
+    if not -180.0 <= lon_deg <= 180.0:
+        return f"lon_deg must be in [-180, 180], got {lon_deg}"
+    return None
+
+
+class Telemetry(_Message, tag="telemetry", frozen=True):
+    """Vehicle pose (topic ``.../telemetry``): local position/velocity in ``frame`` about the
+    mission origin, geodetic position, autopilot mode, arming, and the service state."""
+
+    vehicle_id: VehicleId
+    frame: Frame
+    position_m: Vec3
+    velocity_m_s: Vec3
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    heading_deg: float | None = None
+    mode: _Text = ""
+    armed: bool = False
+    state: _Text = ""
+
+    def _invalid(self) -> str | None:
+        return _check_geodetic(self.lat_deg, self.lon_deg)
+
+
+class BusStats(msgspec.Struct, kw_only=True, frozen=True):
+    """Snapshot of a bus's counters (also embedded in :class:`Status`)."""
+
+    connected: bool = True
+    published: _Count = 0
+    received: _Count = 0
+    dropped: _Count = 0
+    reconnects: _Count = 0
+    rejected: dict[str, _Count] = {}
+
+
+SERVICE_STATES: tuple[str, ...] = (
+    "idle",
+    "connecting",
+    "planning",
+    "uploading",
+    "takeoff",
+    "mission",
+    "avoiding",
+    "hold",
+    "rtl",
+    "landing",
+    "failsafe",
+    "done",
+    "aborted",
+    "error",
+    "lost",
+)
+"""Known values of ``Status.state`` (DESIGN.md section 6); ``lost`` is the last will."""
+
+TERMINAL_OK_STATES = frozenset({"done"})
+TERMINAL_FAIL_STATES = frozenset({"aborted", "error", "lost"})
+
+
+class Status(_Message, tag="status", frozen=True):
+    """Service status (topic ``.../status``, retained): state machine state, mission progress
+    (``mission_item`` of ``mission_items_total``), avoidance episodes, last error, link health
+    and bus counters. ``request_id`` names the mission request being flown, if any.
+    The last will is ``Status(state="lost")`` stamped at connect time."""
+
+    vehicle_id: VehicleId
+    state: _Text
+    request_id: _Id | None = None
+    mission_item: _Count = 0
+    mission_items_total: _Count = 0
+    avoidance_episodes: _Count = 0
+    last_error: _Text | None = None
+    vehicle_link_ok: bool = False
+    bus: BusStats | None = None
+    detail: _Text = ""
+
+    def _invalid(self) -> str | None:
+        if self.mission_item > self.mission_items_total:
+            return (
+                f"mission_item {self.mission_item} > mission_items_total {self.mission_items_total}"
+            )
+        return None
+
+
+class GoalLatLon(msgspec.Struct, kw_only=True, frozen=True, tag_field="kind", tag="user_latlon"):
+    """Goal: serve a ground user at this WGS84 position (the planner picks the hover point)."""
+
+    lat_deg: float
+    lon_deg: float
+
+
+class GoalEnu(msgspec.Struct, kw_only=True, frozen=True, tag_field="kind", tag="enu"):
+    """Goal: this horizontal point in the world's local ENU frame (metres)."""
+
+    frame: Literal["ENU"] = "ENU"
+    x_m: float
+    y_m: float
+
+
+class GoalScenario(msgspec.Struct, kw_only=True, frozen=True, tag_field="kind", tag="scenario"):
+    """Goal: the start/goal of a named scenario of the request's world."""
+
+    scenario: _Id
+
+
+Goal: TypeAlias = GoalLatLon | GoalEnu | GoalScenario
+
+
+class MissionRequest(_Message, tag="mission_request", frozen=True):
+    """Ground station -> vehicle (topic ``.../mission/request``): plan and fly to ``goal``.
+
+    ``world`` names a world parameter file (None: the service's configured world);
+    ``options`` are planner options as flat key/value pairs."""
+
+    request_id: _Id
+    vehicle_id: VehicleId
+    goal: Goal
+    world: _Id | None = None
+    algorithm: _Id = "aspso"
+    seed: int | None = None
+    options: _Options = {}
+
+    def _invalid(self) -> str | None:
+        if isinstance(self.goal, GoalLatLon):
+            return _check_geodetic(self.goal.lat_deg, self.goal.lon_deg)
+        return None
+
+
+class PlanSummary(msgspec.Struct, kw_only=True, frozen=True):
+    """What the planner produced: waypoint count, cost, expected user rate (bit/s)."""
+
+    waypoints: _Count
+    cost: float
+    expected_user_rate_bit_s: float | None = None
+    length_m: float | None = None
+    planning_time_s: float | None = None
+
+
+class MissionAck(_Message, tag="mission_ack", frozen=True):
+    """Vehicle -> ground station (topic ``.../mission/ack``): the answer to a request."""
+
+    request_id: _Id
+    vehicle_id: VehicleId
+    accepted: bool
+    reason: _Text = ""
+    plan: PlanSummary | None = None
+
+
+COMMAND_NAMES: tuple[str, ...] = ("hold", "resume", "rtl", "land", "abort")
+CommandName: TypeAlias = Literal["hold", "resume", "rtl", "land", "abort"]
+
+
+class Command(_Message, tag="command", frozen=True):
+    """Ground station -> vehicle (topic ``.../cmd``)."""
+
+    request_id: _Id
+    vehicle_id: VehicleId
+    name: CommandName
+    args: _Options = {}
+
+
+class CommandReply(_Message, tag="command_reply", frozen=True):
+    """Vehicle -> ground station (topic ``.../cmd/reply``)."""
+
+    request_id: _Id
+    vehicle_id: VehicleId
+    name: CommandName
+    ok: bool
+    reason: _Text = ""
+
+
+Message: TypeAlias = (
+    ObstacleReport | Telemetry | Status | MissionRequest | MissionAck | Command | CommandReply
+)
+
+MESSAGE_TYPES: dict[str, type[Any]] = {
+    "status": Status,
+    "telemetry": Telemetry,
+    "obstacles": ObstacleReport,
+    "mission_request": MissionRequest,
+    "mission_ack": MissionAck,
+    "command": Command,
+    "command_reply": CommandReply,
+}
+"""Message type tag (= :data:`MessageKind`) -> struct type."""
+
+
+def kind_of(message: Message) -> MessageKind:
+    """The ``type`` tag of a message (``"status"``, ``"mission_ack"``, ...)."""
+    tag: MessageKind = type(message).__struct_config__.tag  # type: ignore[assignment]
+    return tag
+
+
+class _Envelope(msgspec.Struct):
+    type: str
+    v: int
+
+
+_ENVELOPE_DECODER = msgspec.json.Decoder(_Envelope)
+_MESSAGE_DECODER: msgspec.json.Decoder[Message] = msgspec.json.Decoder(Message)
+_ENCODER = msgspec.json.Encoder()
+
+
+def _first_non_finite(obj: Any, path: str) -> str | None:
+    """Path of the first NaN/inf float in a decoded message (structs, tuples, lists, dicts)."""
+    if isinstance(obj, float):
+        return None if math.isfinite(obj) else path
+    if isinstance(obj, msgspec.Struct):
+        for name in obj.__struct_fields__:
+            found = _first_non_finite(getattr(obj, name), f"{path}.{name}")
+            if found:
+                return found
+    elif isinstance(obj, list | tuple):
+        for i, item in enumerate(obj):
+            found = _first_non_finite(item, f"{path}[{i}]")
+            if found:
+                return found
+    elif isinstance(obj, dict):
+        for key, item in obj.items():
+            found = _first_non_finite(item, f"{path}.{key}")
+            if found:
+                return found
+    return None
+
+
+def check_message(message: Message) -> None:
+    """Value checks shared by sender and receiver: finite floats, ranges, version.
+
+    Raises :class:`MessageRejected` (``version``, ``non_finite`` or ``invalid_value``).
+    """
+    if message.v != SCHEMA_VERSION:
+        raise MessageRejected("version", f"v={message.v}, this service speaks v={SCHEMA_VERSION}")
+    where = _first_non_finite(message, "$")
+    if where:
+        raise MessageRejected("non_finite", f"NaN or infinity at {where}")
+    bad = message._invalid()
+    if bad:
+        raise MessageRejected("invalid_value", bad)
+
+
+def check_age(
+    message: Message, *, now_s: float, max_age_s: float | None, max_future_s: float
+) -> None:
+    """Reject a message whose ``ts`` is older than ``max_age_s`` (None or <= 0: no limit) or
+    more than ``max_future_s`` ahead of ``now_s`` (clock skew)."""
+    age_s = now_s - message.ts
+    if max_age_s is not None and max_age_s > 0 and age_s > max_age_s:
+        raise MessageRejected("stale", f"ts is {age_s:.3f} s old (limit {max_age_s:g} s)")
+    if -age_s > max_future_s:
+        raise MessageRejected(
+            "future", f"ts is {-age_s:.3f} s in the future (skew limit {max_future_s:g} s)"
+        )
+
+
+def _trim(text: str, limit: int = 200) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def decode_message(
+    raw: bytes | bytearray | memoryview | str,
+    *,
+    expected: type[Any] | None = None,
+    now_s: float | None = None,
+    max_age_s: float | None = None,
+    max_bytes: int = 65536,
+    max_future_s: float = 5.0,
+) -> Message:
+    """Decode and validate one payload; raise :class:`MessageRejected` on anything wrong.
+
+    Args:
+        raw: the payload (UTF-8 JSON).
+        expected: the message type this topic carries (None: any message type).
+        now_s: receiver's UTC epoch seconds for the freshness checks (None: ``time.time()``).
+        max_age_s: reject ``ts`` older than this (None or <= 0: no age limit).
+        max_bytes: reject longer payloads before parsing them.
+        max_future_s: reject ``ts`` more than this ahead of ``now_s``.
+
+    Checks, in order: size, JSON syntax, envelope (``type``/``v``), version, known type,
+    expected type, full schema, finite numbers, value ranges, age.
+    """
+    try:
+        data = raw.encode() if isinstance(raw, str) else bytes(raw)
+    except (UnicodeError, TypeError) as exc:
+        raise MessageRejected("malformed", _trim(str(exc))) from None
+    if len(data) > max_bytes:
+        raise MessageRejected("oversized", f"{len(data)} bytes > limit {max_bytes}")
+    try:
+        envelope = _ENVELOPE_DECODER.decode(data)
+    except msgspec.DecodeError as exc:
+        raise MessageRejected("malformed", _trim(str(exc))) from None
+    except msgspec.ValidationError as exc:
+        raise MessageRejected("schema", _trim(str(exc))) from None
+    if envelope.v != SCHEMA_VERSION:
+        raise MessageRejected("version", f"v={envelope.v}, this service speaks v={SCHEMA_VERSION}")
+    typ = MESSAGE_TYPES.get(envelope.type)
+    if typ is None:
+        raise MessageRejected("unknown_type", _trim(f"type={envelope.type!r}"))
+    if expected is not None and typ is not expected:
+        raise MessageRejected(
+            "unexpected_type",
+            f"got {envelope.type!r}, expected {expected.__struct_config__.tag!r}",
+        )
+    try:
+        message = _MESSAGE_DECODER.decode(data)
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise MessageRejected("schema", _trim(str(exc))) from None
+    check_message(message)
+    check_age(
+        message,
+        now_s=now_utc_s() if now_s is None else now_s,
+        max_age_s=max_age_s,
+        max_future_s=max_future_s,
+    )
+    return message
+
+
+def encode_message(message: Message) -> bytes:
+    """JSON bytes of ``message``; raises ``ValueError`` if a receiver would reject it."""
+    try:
+        check_message(message)
+    except MessageRejected as exc:
+        raise ValueError(f"refusing to encode {kind_of(message)} message: {exc}") from None
+    return _ENCODER.encode(message)
+
+
+def _default_max_age() -> dict[MessageKind, float]:
+    return {
+        "status": 0.0,
+        "telemetry": 5.0,
+        "obstacles": 2.0,
+        "mission_request": 120.0,
+        "mission_ack": 120.0,
+        "command": 10.0,
+        "command_reply": 60.0,
+    }
+
+
+class ValidationParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """Receive-side limits (TOML table ``[mqtt.validation]``, defaults in params/mqtt.toml).
+
+    ``max_age_s`` maps a message type to its freshness limit in seconds; 0 means no limit
+    (status is retained, so an old status is still the current one)."""
+
+    max_bytes: Annotated[int, msgspec.Meta(ge=64)] = 65536
+    max_future_s: Annotated[float, msgspec.Meta(ge=0)] = 5.0
+    max_age_s: dict[MessageKind, Annotated[float, msgspec.Meta(ge=0)]] = msgspec.field(
+        default_factory=_default_max_age
+    )
+
+
+class Validator:
+    """Decodes payloads with :class:`ValidationParams` and counts accepts/rejects by reason.
+
+    ``wall`` gives the receiver's UTC epoch seconds (tests pass a fake)."""
+
+    DEFAULT_PARAMS: ClassVar[ValidationParams] = ValidationParams()
+
+    def __init__(
+        self,
+        params: ValidationParams | None = None,
+        *,
+        wall: Callable[[], float] = now_utc_s,
+    ) -> None:
+        self.params = params if params is not None else self.DEFAULT_PARAMS
+        self._wall = wall
+        self.accepted = 0
+        self.rejected: Counter[str] = Counter()
+
+    def decode(
+        self,
+        raw: bytes | bytearray | memoryview | str,
+        *,
+        expected: type[Any] | None = None,
+        vehicle_id: str | None = None,
+    ) -> Message:
+        """Decode ``raw``; on a topic of one vehicle pass its ``vehicle_id`` so a payload for
+        another vehicle is rejected (``topic_mismatch``)."""
+        try:
+            now_s = self._wall()
+            message = decode_message(
+                raw,
+                expected=expected,
+                now_s=now_s,
+                max_age_s=None,
+                max_bytes=self.params.max_bytes,
+                max_future_s=self.params.max_future_s,
+            )
+            check_age(
+                message,
+                now_s=now_s,
+                max_age_s=self.params.max_age_s.get(kind_of(message)),
+                max_future_s=self.params.max_future_s,
+            )
+            if vehicle_id is not None and message.vehicle_id != vehicle_id:
+                raise MessageRejected(
+                    "topic_mismatch",
+                    f"payload vehicle_id {message.vehicle_id!r} on a topic of {vehicle_id!r}",
+                )
+        except MessageRejected as exc:
+            self.rejected[exc.reason] += 1
+            raise
+        self.accepted += 1
+        return message
+
+    def rejected_counts(self) -> dict[str, int]:
+        """Rejects so far by reason (only reasons that occurred)."""
+        return dict(self.rejected)
