@@ -1,0 +1,401 @@
+"""Path cost profiles, vectorised over the swarm.
+
+Every profile scores paths given as free nodes ``(P, n, 3)`` (ENU x, y and z = height above the
+ground) plus the fixed start and goal ``(3,)`` (same convention), and returns
+``(total (P,), terms: dict[name, (P,)])``. ``inf`` marks an infeasible path.
+
+Profiles
+--------
+``spso``
+    The reference ``MyCost`` of duongpm/SPSO exactly (``reference/spso.md`` section 4), quirks
+    included: nearest-pixel terrain with MATLAB round (via :class:`~companion.geo.terrain.Terrain`
+    ``lookup="nearest_spso"``), the single-precision sum ``z_abs = f64(f32(z) + H32)`` (only when
+    the terrain is a plain nearest_spso grid without peaks; otherwise the sum is float64),
+    J1 = 3-D length over all N-1 segments, J2 = 2-D cylinder test over all segments including
+    both fixed ends with the reference's ``DistP2S`` (incl. its degenerate-segment branch),
+    danger band ``[R+1, R+11]`` cost ``R+11-d``, ``inf`` below ``R+1``; J3 = sum over free nodes
+    of ``|z - (zmin+zmax)/2|`` on the relative z; J4 = turning and climb-angle changes on the
+    horizontal projections with the zero-length projected segment search, adding the *full*
+    angle above 45 degrees. Weights b1..b4 = 5/1/10/1. Terms: ``J1, J2, J3, J4``.
+
+``paper``
+    Eqs. (5)-(14) of the paper with the readings of DESIGN.md section 3:
+
+    * F1 (eq. 5): 3-D length (absolute altitude) over every segment, start and goal included.
+    * F2 (eqs. 6-7): ``A(a) = -(da/2) ln((da - 2|a - a_best|)/da)`` for ``a_min <= a <= a_max``,
+      ``inf`` otherwise (and, from the formula, ``inf`` on the band edges themselves), with ``a``
+      the height above the terrain, summed over every path point (start, free nodes, goal) **and**
+      over points sampled inside every segment at a horizontal spacing of at most
+      ``sample_step_m`` (default one DEM cell), linearly in x, y and AMSL z. So a segment that
+      cuts the terrain (or leaves the band) costs ``inf`` even when its nodes do not.
+    * F3 (eqs. 8-10): ``d_o`` = horizontal distance from the cylinder axis to the segment
+      (exact point-to-segment distance); ``theta_u = arccos(d_o/(R+l+Z))``,
+      ``theta_m = arccos((R+l)/(R+l+Z))``, ``theta_r = theta_u/theta_m`` rising from 0 at
+      ``d_o = R+l+Z`` to 1 at ``d_o = R+l``. The printed ``e^{-theta_r/(theta_u-1)}`` is garbled;
+      we use ``B = exp(theta_r/(1-theta_r)) - 1`` (0 at the outer edge, continuous, ``inf`` at
+      contact); ``d_o <= R+l`` -> ``inf``. Summed over all threats and segments.
+    * F4 (eqs. 11-13): ``a1 * sum(turning) + a2 * sum(|climb_j+1 - climb_j|)`` in radians.
+      Turning angles are ``atan2(|h1 x h2|, h1 . h2)`` in [0, pi] between consecutive
+      non-degenerate *horizontal projections* of segments (as SPSO's MyCost does, so the climb
+      is not counted twice); climb angles are ``atan2(dz, horizontal length)`` of consecutive
+      non-degenerate 3-D segments (eq. 12 divides by the 3-D length; atan2 of the horizontal
+      length is the usual climb angle and stays in [-pi/2, pi/2]).
+    * Total (eq. 14): ``w1 F1 + w2 F2 + w3 F3 + w4 F4``; weights from the world params.
+    Terms: ``F1, F2, F3, F4, violations`` (count of band violations among nodes/samples plus
+    threat contacts).
+
+``paper-penalty``
+    The same terms for a finite-penalty ranking in comparison studies: infinite contributions
+    are dropped from F2/F3 and ``penalty * violations`` is added to the total instead.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from companion.errors import CompanionError
+
+if TYPE_CHECKING:
+    from companion.world.model import PaperCostParams, SpsoCostParams, World
+
+__all__ = [
+    "PROFILES",
+    "CostFunction",
+    "SpsoCost",
+    "PaperCost",
+    "make_cost",
+    "assemble_path",
+    "is_feasible",
+]
+
+FloatArray = npt.NDArray[np.float64]
+Terms = dict[str, FloatArray]
+
+PROFILES = ("spso", "paper", "paper-penalty")
+
+
+class CostFunction(Protocol):
+    name: str
+
+    def evaluate(
+        self, nodes_agl: FloatArray, start_agl: FloatArray, goal_agl: FloatArray
+    ) -> tuple[FloatArray, Terms]: ...
+
+    def weights(self) -> dict[str, float]: ...
+
+
+def assemble_path(
+    nodes_agl: npt.ArrayLike, start_agl: npt.ArrayLike, goal_agl: npt.ArrayLike
+) -> FloatArray:
+    """Free nodes ``(P, n, 3)`` (or ``(n, 3)``) + fixed ends -> full paths ``(P, n+2, 3)``."""
+    nd = np.asarray(nodes_agl, dtype=np.float64)
+    if nd.ndim == 2:
+        nd = nd[None]
+    p = nd.shape[0]
+    s = np.broadcast_to(np.asarray(start_agl, dtype=np.float64), (p, 1, 3))
+    g = np.broadcast_to(np.asarray(goal_agl, dtype=np.float64), (p, 1, 3))
+    return np.concatenate([s, nd, g], axis=1)
+
+
+def is_feasible(total: FloatArray, terms: Terms) -> npt.NDArray[np.bool_]:
+    """Feasible = finite total and no counted violation (for the penalty profile)."""
+    ok = np.isfinite(total)
+    if "violations" in terms:
+        ok &= terms["violations"] == 0
+    return np.asarray(ok)
+
+
+def _prev_nonzero_index(nz: npt.NDArray[np.bool_]) -> npt.NDArray[np.intp]:
+    """For each column k, the largest m <= k with nz[:, m], else 0 (the reference's loop
+    ``for j = i:-1:1 ... break`` which ends at j = 1 even when that is still zero)."""
+    s = nz.shape[1]
+    idx = np.where(nz, np.arange(s), 0)
+    return np.maximum.accumulate(idx, axis=1)
+
+
+def _next_nonzero_index(nz: npt.NDArray[np.bool_]) -> npt.NDArray[np.intp]:
+    """For each column k, the smallest m >= k with nz[:, m], else the last column."""
+    s = nz.shape[1]
+    idx = np.where(nz, np.arange(s), s - 1)
+    return np.minimum.accumulate(idx[:, ::-1], axis=1)[:, ::-1]
+
+
+# ------------------------------------------------------------------------------------ spso
+
+
+class SpsoCost:
+    """The reference ``MyCost`` (reference/spso.md section 4), vectorised over particles."""
+
+    name = "spso"
+
+    def __init__(self, world: World, params: SpsoCostParams | None = None) -> None:
+        self.world = world
+        self.params = params if params is not None else world.spso_cost
+        t = world.terrain
+        self._f32_sum = t.lookup == "nearest_spso" and not t.peaks
+        self._z_mid = 0.5 * (world.a_max_agl_m + world.a_min_agl_m)
+
+    def weights(self) -> dict[str, float]:
+        p = self.params
+        return {
+            "b1": p.b1,
+            "b2": p.b2,
+            "b3": p.b3,
+            "b4": p.b4,
+            "drone_size_m": p.drone_size_m,
+            "danger_dist_m": p.danger_dist_m,
+            "turning_max_deg": p.turning_max_deg,
+            "climb_max_deg": p.climb_max_deg,
+        }
+
+    def evaluate(
+        self, nodes_agl: FloatArray, start_agl: FloatArray, goal_agl: FloatArray
+    ) -> tuple[FloatArray, Terms]:
+        prm = self.params
+        pts = assemble_path(nodes_agl, start_agl, goal_agl)
+        x = pts[..., 0]
+        y = pts[..., 1]
+        z = pts[..., 2]
+        h = self.world.terrain.height_m(x, y)
+        if self._f32_sum:
+            z_abs = (z.astype(np.float32) + h.astype(np.float32)).astype(np.float64)
+        else:
+            z_abs = z + h
+        dx = np.diff(x, axis=1)
+        dy = np.diff(y, axis=1)
+        dz = np.diff(z_abs, axis=1)
+
+        # J1: 3-D length
+        j1 = np.sqrt(dx * dx + dy * dy + dz * dz).sum(axis=1)
+
+        # J2: DistP2S over all segments, for each threat
+        ax, ay = x[:, :-1], y[:, :-1]
+        bx, by = x[:, 1:], y[:, 1:]
+        d_ab = np.sqrt((ax - bx) ** 2 + (ay - by) ** 2)
+        nonzero_ab = d_ab != 0
+        j2 = np.zeros(x.shape[0])
+        threats = self.world.threats
+        for k in range(len(threats)):
+            tx = threats.cx_m[k]
+            ty = threats.cy_m[k]
+            rad = threats.radius_m[k]
+            d_ax = np.sqrt((ax - tx) ** 2 + (ay - ty) ** 2)
+            d_bx = np.sqrt((bx - tx) ** 2 + (by - ty) ** 2)
+            dot1 = (ax - bx) * (tx - bx) + (ay - by) * (ty - by)
+            dot2 = (bx - ax) * (tx - ax) + (by - ay) * (ty - ay)
+            det = (bx - ax) * (ty - ay) - (by - ay) * (tx - ax)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d_perp = np.abs(det) / d_ab
+            d = np.where(
+                nonzero_ab & (dot1 * dot2 >= 0),
+                d_perp,
+                np.where(nonzero_ab, np.minimum(d_ax, d_bx), d_ax),
+            )
+            outer = rad + prm.drone_size_m + prm.danger_dist_m
+            inner = rad + prm.drone_size_m
+            c = np.where(d > outer, 0.0, np.where(d < inner, np.inf, outer - d))
+            j2 = j2 + c.sum(axis=1)
+
+        # J3: relative altitude of the free nodes
+        zf = z[:, 1:-1]
+        j3 = np.where(zf < 0, np.inf, np.abs(zf - self._z_mid)).sum(axis=1)
+
+        # J4: turning and climb-angle changes at the N-2 interior points
+        nz = (dx != 0) | (dy != 0)
+        i_prev = _prev_nonzero_index(nz)[:, :-1]  # segment1 for i = 0..N-3
+        i_next = _next_nonzero_index(nz)[:, 1:]  # segment2 for i = 0..N-3
+        s1x = np.take_along_axis(dx, i_prev, axis=1)
+        s1y = np.take_along_axis(dy, i_prev, axis=1)
+        s2x = np.take_along_axis(dx, i_next, axis=1)
+        s2y = np.take_along_axis(dy, i_next, axis=1)
+        deg = 180.0 / math.pi
+        climb1 = deg * np.arctan2(dz[:, :-1], np.sqrt(s1x * s1x + s1y * s1y))
+        climb2 = deg * np.arctan2(dz[:, 1:], np.sqrt(s2x * s2x + s2y * s2y))
+        turn = deg * np.arctan2(np.abs(s1x * s2y - s1y * s2x), s1x * s2x + s1y * s2y)
+        turn = np.abs(turn)
+        dclimb = np.abs(climb2 - climb1)
+        j4 = np.where(turn > prm.turning_max_deg, turn, 0.0).sum(axis=1) + np.where(
+            dclimb > prm.climb_max_deg, dclimb, 0.0
+        ).sum(axis=1)
+
+        total = prm.b1 * j1 + prm.b2 * j2 + prm.b3 * j3 + prm.b4 * j4
+        return total, {"J1": j1, "J2": j2, "J3": j3, "J4": j4}
+
+
+# ------------------------------------------------------------------------------------ paper
+
+
+class PaperCost:
+    """Eqs. (5)-(14) of the paper (readings in the module docstring); ``penalty=True`` gives
+    the finite-penalty ranking ``paper-penalty``."""
+
+    def __init__(
+        self, world: World, params: PaperCostParams | None = None, *, penalty: bool = False
+    ) -> None:
+        self.world = world
+        self.params = params if params is not None else world.paper_cost
+        self.penalty = penalty
+        self.name = "paper-penalty" if penalty else "paper"
+        p = self.params
+        self.sample_step_m = float(
+            p.sample_step_m if p.sample_step_m is not None else world.terrain.cell_m
+        )
+        self._a_min = world.a_min_agl_m
+        self._a_max = world.a_max_agl_m
+        self._a_best = 0.5 * (self._a_min + self._a_max)
+        self._da = self._a_max - self._a_min
+
+    def weights(self) -> dict[str, float]:
+        p = self.params
+        w: dict[str, float] = {
+            "w1": p.w1,
+            "w2": p.w2,
+            "w3": p.w3,
+            "w4": p.w4,
+            "a1": p.a1,
+            "a2": p.a2,
+            "body_length_m": p.body_length_m,
+            "danger_dist_m": p.danger_dist_m,
+            "sample_step_m": self.sample_step_m,
+            "a_min_agl_m": self._a_min,
+            "a_max_agl_m": self._a_max,
+        }
+        if self.penalty:
+            w["penalty"] = p.penalty
+        return w
+
+    def altitude_cost(self, a_agl: npt.ArrayLike) -> FloatArray:
+        """Eq. (6): ``A(a)``; ``inf`` outside ``[a_min, a_max]`` (and on its edges)."""
+        a = np.asarray(a_agl, dtype=np.float64)
+        arg = (self._da - 2.0 * np.abs(a - self._a_best)) / self._da
+        inside = (a >= self._a_min) & (a <= self._a_max) & (arg > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            val = -0.5 * self._da * np.log(np.where(inside, arg, 1.0))
+        return np.asarray(np.where(inside, np.maximum(val, 0.0), np.inf), dtype=np.float64)
+
+    def threat_cost(self, d_o: npt.ArrayLike, radius_m: float) -> FloatArray:
+        """Eqs. (8)-(10) with ``B = exp(theta_r/(1-theta_r)) - 1``."""
+        p = self.params
+        d = np.asarray(d_o, dtype=np.float64)
+        inner = radius_m + p.body_length_m
+        outer = inner + p.danger_dist_m
+        theta_m = math.acos(inner / outer)
+        theta_u = np.arccos(np.clip(d / outer, -1.0, 1.0))
+        tr = theta_u / theta_m
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            b = np.expm1(tr / (1.0 - tr))
+        b = np.where(tr >= 1.0, np.inf, b)
+        return np.asarray(np.where(d >= outer, 0.0, np.where(d <= inner, np.inf, b)))
+
+    def _segment_samples(
+        self, x: FloatArray, y: FloatArray, z_amsl: FloatArray
+    ) -> tuple[FloatArray, npt.NDArray[np.intp]]:
+        """Heights above ground of interior samples of every segment, flattened, and the
+        particle index of each sample."""
+        p, n_pts = x.shape
+        dx = np.diff(x, axis=1)
+        dy = np.diff(y, axis=1)
+        dz = np.diff(z_amsl, axis=1)
+        lh = np.sqrt(dx * dx + dy * dy)
+        k = np.maximum(np.ceil(lh / self.sample_step_m), 1.0).astype(np.intp)
+        cnt = (k - 1).ravel()
+        total = int(cnt.sum())
+        if total == 0:
+            return np.empty(0), np.empty(0, dtype=np.intp)
+        seg = np.repeat(np.arange(cnt.size), cnt)
+        start = np.cumsum(cnt) - cnt
+        j = np.arange(total) - np.repeat(start, cnt) + 1
+        t = j / np.repeat(k.ravel(), cnt)
+        sx = x[:, :-1].ravel()[seg] + t * dx.ravel()[seg]
+        sy = y[:, :-1].ravel()[seg] + t * dy.ravel()[seg]
+        sz = z_amsl[:, :-1].ravel()[seg] + t * dz.ravel()[seg]
+        a = sz - self.world.terrain.height_m(sx, sy)
+        return a, seg // (n_pts - 1)
+
+    def evaluate(
+        self, nodes_agl: FloatArray, start_agl: FloatArray, goal_agl: FloatArray
+    ) -> tuple[FloatArray, Terms]:
+        prm = self.params
+        pts = assemble_path(nodes_agl, start_agl, goal_agl)
+        np_ = pts.shape[0]
+        x = pts[..., 0]
+        y = pts[..., 1]
+        a_nodes = pts[..., 2]
+        z = a_nodes + self.world.terrain.height_m(x, y)
+        dx = np.diff(x, axis=1)
+        dy = np.diff(y, axis=1)
+        dz = np.diff(z, axis=1)
+        lh = np.sqrt(dx * dx + dy * dy)
+        l3 = np.sqrt(lh * lh + dz * dz)
+
+        f1 = l3.sum(axis=1)
+
+        # F2: nodes + interior samples
+        an = self.altitude_cost(a_nodes)
+        a_s, pid = self._segment_samples(x, y, z)
+        asmp = self.altitude_cost(a_s)
+        bad_n = ~np.isfinite(an)
+        bad_s = ~np.isfinite(asmp)
+        viol_band = bad_n.sum(axis=1).astype(np.float64) + np.bincount(
+            pid, weights=bad_s.astype(np.float64), minlength=np_
+        )
+        viol_thr = np.zeros(np_)
+        f2 = np.where(bad_n, 0.0, an).sum(axis=1) + np.bincount(
+            pid, weights=np.where(bad_s, 0.0, asmp), minlength=np_
+        )
+
+        # F3: every threat against every segment
+        f3 = np.zeros(np_)
+        thr = self.world.threats
+        if len(thr):
+            d = thr.segment_distance_m(x[:, :-1], y[:, :-1], x[:, 1:], y[:, 1:])  # (P, S, K)
+            for k in range(len(thr)):
+                b = self.threat_cost(d[..., k], float(thr.radius_m[k]))
+                hit = ~np.isfinite(b)
+                viol_thr += hit.sum(axis=1)
+                f3 += np.where(hit, 0.0, b).sum(axis=1)
+
+        # F4: turning between consecutive non-degenerate horizontal projections, climb-angle
+        # changes between consecutive non-degenerate 3-D segments
+        nzh = lh > 0
+        nxt = _next_nonzero_index(nzh)
+        i2 = nxt[:, 1:]
+        valid = nzh[:, :-1] & np.take_along_axis(nzh, i2, axis=1)
+        s2x = np.take_along_axis(dx, i2, axis=1)
+        s2y = np.take_along_axis(dy, i2, axis=1)
+        s1x, s1y = dx[:, :-1], dy[:, :-1]
+        turn = np.arctan2(np.abs(s1x * s2y - s1y * s2x), s1x * s2x + s1y * s2y)
+        turn_sum = np.where(valid, turn, 0.0).sum(axis=1)
+        nz3 = l3 > 0
+        climb = np.arctan2(dz, lh)
+        i3 = _next_nonzero_index(nz3)[:, 1:]
+        valid3 = nz3[:, :-1] & np.take_along_axis(nz3, i3, axis=1)
+        dclimb = np.abs(np.take_along_axis(climb, i3, axis=1) - climb[:, :-1])
+        climb_sum = np.where(valid3, dclimb, 0.0).sum(axis=1)
+        f4 = prm.a1 * turn_sum + prm.a2 * climb_sum
+
+        viol = viol_band + viol_thr
+        total = prm.w1 * f1 + prm.w2 * f2 + prm.w3 * f3 + prm.w4 * f4
+        if self.penalty:
+            total = total + prm.penalty * viol
+        else:
+            f2 = np.where(viol_band > 0, np.inf, f2)
+            f3 = np.where(viol_thr > 0, np.inf, f3)
+            total = np.where(viol > 0, np.inf, total)
+        return total, {"F1": f1, "F2": f2, "F3": f3, "F4": f4, "violations": viol}
+
+
+def make_cost(world: World, profile: str | None = None) -> CostFunction:
+    """The named cost profile for ``world`` (default: the world's configured profile)."""
+    name = profile if profile is not None else world.cost_profile
+    if name == "spso":
+        return SpsoCost(world)
+    if name == "paper":
+        return PaperCost(world)
+    if name == "paper-penalty":
+        return PaperCost(world, penalty=True)
+    raise CompanionError(f"unknown cost profile '{name}' (available: {', '.join(PROFILES)})")

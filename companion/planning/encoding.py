@@ -1,0 +1,129 @@
+"""Path encodings: spherical (SPSO/ASPSO) and Cartesian (PSO) decision vectors <-> nodes.
+
+Sources: ``reference/spso.md`` sections 2-3 (``SphericalToCart``) and paper eq. (18).
+
+Spherical: node i is reached from node i-1 (node 0 = start) by a step of length ``r_i``,
+elevation ``psi_i`` and azimuth ``phi_i`` (absolute angles). With ``phi_convention="from_y"``
+(the reference, kept in ``spso-christmas``)::
+
+    x_i = clamp(x_{i-1} + r cos(psi) sin(phi), x_min, x_max)
+    y_i = clamp(y_{i-1} + r cos(psi) cos(phi), y_min, y_max)
+    z_i = clamp(z_{i-1} + r sin(psi),          a_min, a_max)      # z = height above ground
+
+each step from the *clamped* previous node. ``"from_x"`` (a documented correction, used in
+``paper-4km``) swaps sin/cos of phi so that phi is measured from +x like ``atan2(dy, dx)``.
+Everything is vectorised over the swarm; the only loop is over the (few) nodes, which is
+inherently sequential.
+
+Cartesian: the decision vector holds the nodes' (x, y, z_agl) directly, node-major.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "spherical_to_nodes",
+    "nodes_to_spherical",
+    "split_spherical",
+    "join_spherical",
+    "cartesian_to_nodes",
+    "nodes_to_cartesian",
+    "Limits6",
+]
+
+FloatArray = npt.NDArray[np.float64]
+PhiConvention = Literal["from_y", "from_x"]
+Limits6 = tuple[float, float, float, float, float, float]
+"""(x_min, x_max, y_min, y_max, z_min_agl, z_max_agl)"""
+
+
+def spherical_to_nodes(
+    r: npt.ArrayLike,
+    psi: npt.ArrayLike,
+    phi: npt.ArrayLike,
+    start: npt.ArrayLike,
+    limits: Limits6,
+    phi_convention: PhiConvention = "from_y",
+) -> FloatArray:
+    """``r, psi, phi`` ``(P, n)`` -> nodes ``(P, n, 3)`` (x, y, z_agl), clamped per step."""
+    r = np.atleast_2d(np.asarray(r, dtype=np.float64))
+    psi = np.atleast_2d(np.asarray(psi, dtype=np.float64))
+    phi = np.atleast_2d(np.asarray(phi, dtype=np.float64))
+    s = np.asarray(start, dtype=np.float64)
+    x0, x1, y0, y1, z0, z1 = limits
+    p, n = r.shape
+    rc = r * np.cos(psi)
+    if phi_convention == "from_y":
+        dx = rc * np.sin(phi)
+        dy = rc * np.cos(phi)
+    elif phi_convention == "from_x":
+        dx = rc * np.cos(phi)
+        dy = rc * np.sin(phi)
+    else:
+        raise ValueError(f"phi_convention must be 'from_y' or 'from_x', not {phi_convention!r}")
+    dz = r * np.sin(psi)
+    out = np.empty((p, n, 3), dtype=np.float64)
+    x = np.full(p, s[0])
+    y = np.full(p, s[1])
+    z = np.full(p, s[2])
+    for i in range(n):
+        # same order of operations as the reference: add, then "if v>hi v=hi; if v<lo v=lo"
+        x = np.maximum(np.minimum(x + dx[:, i], x1), x0)
+        y = np.maximum(np.minimum(y + dy[:, i], y1), y0)
+        z = np.maximum(np.minimum(z + dz[:, i], z1), z0)
+        out[:, i, 0] = x
+        out[:, i, 1] = y
+        out[:, i, 2] = z
+    return out
+
+
+def nodes_to_spherical(
+    nodes: npt.ArrayLike, start: npt.ArrayLike, phi_convention: PhiConvention = "from_y"
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Inverse of :func:`spherical_to_nodes` for nodes that needed no clamping: ``(P, n, 3)``
+    -> ``r, psi, phi`` each ``(P, n)``; psi in [-pi/2, pi/2], phi in (-pi, pi]."""
+    nd = np.asarray(nodes, dtype=np.float64)
+    if nd.ndim == 2:
+        nd = nd[None]
+    s = np.asarray(start, dtype=np.float64)
+    prev = np.concatenate([np.broadcast_to(s, (nd.shape[0], 1, 3)), nd[:, :-1]], axis=1)
+    d = nd - prev
+    h = np.hypot(d[..., 0], d[..., 1])
+    r = np.sqrt(h * h + d[..., 2] ** 2)
+    psi = np.arctan2(d[..., 2], h)
+    if phi_convention == "from_y":
+        phi = np.arctan2(d[..., 0], d[..., 1])
+    else:
+        phi = np.arctan2(d[..., 1], d[..., 0])
+    return r, psi, phi
+
+
+def split_spherical(x: npt.ArrayLike, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Component-major decision matrix ``(P, 3n)`` = [r-block | psi-block | phi-block] ->
+    ``r, psi, phi`` each ``(P, n)``."""
+    xa = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    return xa[:, :n], xa[:, n : 2 * n], xa[:, 2 * n : 3 * n]
+
+
+def join_spherical(r: npt.ArrayLike, psi: npt.ArrayLike, phi: npt.ArrayLike) -> FloatArray:
+    """``r, psi, phi`` ``(P, n)`` -> component-major ``(P, 3n)``."""
+    return np.concatenate(
+        [np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (r, psi, phi)], axis=1
+    )
+
+
+def cartesian_to_nodes(x: npt.ArrayLike, n: int) -> FloatArray:
+    """Node-major ``(P, 3n)`` = [x1 y1 z1 x2 y2 z2 ...] -> ``(P, n, 3)``."""
+    xa = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    return xa.reshape(xa.shape[0], n, 3).copy()
+
+
+def nodes_to_cartesian(nodes: npt.ArrayLike) -> FloatArray:
+    nd = np.asarray(nodes, dtype=np.float64)
+    if nd.ndim == 2:
+        nd = nd[None]
+    return nd.reshape(nd.shape[0], -1).copy()
