@@ -1,0 +1,100 @@
+"""Confirmed mode changes and mission-current changes shared by the streamer and the facade.
+
+Sources: reference/autopilot-and-ecosystem.md 1.5 ("confirm with COMMAND_ACK and then the
+HEARTBEAT custom_mode, not just the ACK"), 2.4 (DO_SET_MISSION_CURRENT returns a COMMAND_ACK and
+re-emits MISSION_CURRENT; legacy MISSION_SET_CURRENT has no ACK).
+"""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.errors import LinkError
+from companion.mavlink.connection import MavLink
+from companion.mavlink.profiles import AutopilotProfile
+
+__all__ = ["current_mode", "set_mode", "wait_mode", "set_mission_current"]
+
+M = mavlink2
+
+
+def current_mode(link: MavLink, profile: AutopilotProfile) -> str | None:
+    hb = link.last_heartbeat
+    if hb is None:
+        return None
+    return profile.decode_mode(hb.custom_mode, hb.base_mode)
+
+
+async def wait_mode(
+    link: MavLink, profile: AutopilotProfile, name: str, timeout_s: float = 3.0
+) -> bool:
+    """True once an autopilot HEARTBEAT shows mode ``name`` (within ``timeout_s``)."""
+    want = profile.canonical_mode(name)
+    if current_mode(link, profile) == want:
+        return True
+    hb = await link.recv_match(
+        "HEARTBEAT",
+        lambda m: (
+            m.get_srcSystem() == link.target_system
+            and m.get_srcComponent() == link.target_component
+            and profile.decode_mode(m.custom_mode, m.base_mode) == want
+        ),
+        timeout_s=timeout_s,
+    )
+    return hb is not None
+
+
+async def set_mode(
+    link: MavLink,
+    profile: AutopilotProfile,
+    name: str,
+    *,
+    timeout_s: float = 3.0,
+    ack_timeout_s: float = 1.0,
+    retries: int = 3,
+) -> None:
+    """DO_SET_MODE, then confirm from the HEARTBEAT; LinkError if refused or not confirmed."""
+    want = profile.canonical_mode(name)
+    await link.command(
+        M.MAV_CMD_DO_SET_MODE,
+        profile.set_mode_params(want),
+        timeout_s=ack_timeout_s,
+        retries=retries,
+    )
+    if not await wait_mode(link, profile, want, timeout_s):
+        got = current_mode(link, profile)
+        raise LinkError(f"mode change to {want} acknowledged but vehicle reports {got}")
+
+
+async def set_mission_current(
+    link: MavLink, seq: int, *, timeout_s: float = 3.0, ack_timeout_s: float = 1.0
+) -> None:
+    """Make ``seq`` the current mission item; confirmed by MISSION_CURRENT.
+
+    Uses MAV_CMD_DO_SET_MISSION_CURRENT; falls back to the legacy MISSION_SET_CURRENT
+    message when the command is unsupported.
+    """
+    with link.subscribe(
+        "MISSION_CURRENT",
+        lambda m: m.get_srcSystem() == link.target_system and m.seq == seq,
+        maxsize=4,
+    ) as sub:
+        try:
+            await link.command(
+                M.MAV_CMD_DO_SET_MISSION_CURRENT,
+                [float(seq), 0.0],
+                timeout_s=ack_timeout_s,
+            )
+        except LinkError as exc:
+            if "UNSUPPORTED" not in str(exc):
+                raise
+            ts, tc = link.target
+            link.send(link.mav.mission_set_current_encode(ts, tc, seq))
+        cur = link.latest.get("MISSION_CURRENT")
+        if cur is not None and cur.seq == seq and cur.get_srcSystem() == link.target_system:
+            # already current before the command; still wait briefly for a fresh report
+            if await sub.get(min(timeout_s, 1.0)) is not None:
+                return
+            return
+        if await sub.get(timeout_s) is None:
+            raise LinkError(f"mission item {seq} not confirmed current by MISSION_CURRENT")

@@ -1,0 +1,415 @@
+"""High-level autopilot facade used by the service: connect, telemetry, commands, missions,
+offboard / GUIDED velocity control and resume.
+
+Sources: reference/autopilot-and-ecosystem.md sections 1.5-1.6 (PX4 modes, arming, takeoff
+param7 AMSL, ``COM_DISARM_PRFLT``), 2.3-2.4 (ArduPilot GUIDED takeoff relative, resume with
+DO_SET_MISSION_CURRENT then AUTO, MISSION_START from the ground) and "Observed ArduCopter SITL
+behaviour" (request telemetry per link; arming can fail until the EKF has a position, so arm
+is retried; ArduCopter keeps hovering in AUTO after the last item).
+
+Typical use::
+
+    vehicle = await Vehicle.connect("udpin://0.0.0.0:14540", clock)
+    items = vehicle.encode_path(waypoints_amsl)            # or mission_encode.encode_mission
+    await vehicle.upload_mission(items, verify=True)
+    await vehicle.arm(); await vehicle.takeoff(30.0); await vehicle.start_mission()
+    streamer = await vehicle.start_offboard()               # OFFBOARD / GUIDED
+    streamer.set_velocity_ned(vn, ve, vd)                   # from ECAVF, every tick
+    await vehicle.resume_mission(seq)                       # back to AUTO at item seq
+    await vehicle.land(); await vehicle.wait_landed()
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.clock import REAL_TIME, Clock
+from companion.errors import LinkError
+from companion.mavlink.commands import current_mode, set_mission_current, set_mode, wait_mode
+from companion.mavlink.connection import LinkConfig, MavLink
+from companion.mavlink.mission import MissionItem, MissionTimeouts
+from companion.mavlink.mission_client import MissionClient
+from companion.mavlink.mission_encode import EncodeOptions, HomePosition, encode_mission
+from companion.mavlink.offboard import OffboardStreamer, StreamerConfig
+from companion.mavlink.profiles import AutopilotProfile, profile_by_name, profile_for_autopilot
+
+__all__ = ["Vehicle", "Telemetry", "AutopilotClient"]
+
+M = mavlink2
+log = logging.getLogger(__name__)
+
+_TELEMETRY_TYPES = (
+    "HEARTBEAT",
+    "GLOBAL_POSITION_INT",
+    "LOCAL_POSITION_NED",
+    "ATTITUDE",
+    "SYS_STATUS",
+    "EXTENDED_SYS_STATE",
+    "MISSION_CURRENT",
+    "MISSION_ITEM_REACHED",
+    "HOME_POSITION",
+    "STATUSTEXT",
+)
+
+
+@dataclass(slots=True)
+class Telemetry:
+    """Latest telemetry (None until first received). Times are clock seconds."""
+
+    armed: bool = False
+    mode: str | None = None
+    landed_state: int = M.MAV_LANDED_STATE_UNDEFINED
+    position_ned_m: tuple[float, float, float] | None = None
+    velocity_ned_m_s: tuple[float, float, float] | None = None
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    alt_amsl_m: float | None = None
+    alt_rel_m: float | None = None
+    heading_deg: float | None = None
+    attitude_rad: tuple[float, float, float] | None = None
+    battery_remaining_pct: int | None = None
+    mission_current: int | None = None
+    mission_total: int | None = None
+    last_item_reached: int | None = None
+    home: HomePosition | None = None
+    last_heartbeat_s: float | None = None
+    status_texts: list[str] = field(default_factory=list)
+
+    @property
+    def landed(self) -> bool:
+        return self.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+
+    @property
+    def in_air(self) -> bool:
+        return self.landed_state in (
+            M.MAV_LANDED_STATE_IN_AIR,
+            M.MAV_LANDED_STATE_TAKEOFF,
+            M.MAV_LANDED_STATE_LANDING,
+        )
+
+
+class Vehicle:
+    """One connected autopilot. Build with :meth:`connect`; close with :meth:`close`."""
+
+    def __init__(
+        self,
+        link: MavLink,
+        profile: AutopilotProfile,
+        *,
+        mission_timeouts: MissionTimeouts | None = None,
+        command_timeout_s: float = 1.0,
+        command_retries: int = 3,
+    ) -> None:
+        self.link = link
+        self.clock = link.clock
+        self.profile = profile
+        self.telemetry = Telemetry()
+        self.missions = MissionClient(link, profile, mission_timeouts)
+        self.command_timeout_s = command_timeout_s
+        self.command_retries = command_retries
+        self.streamer: OffboardStreamer | None = None
+        self.uploaded: list[MissionItem] = []
+        self._task: asyncio.Task[None] | None = None
+
+    # ------------------------------------------------------------------ connect
+    @classmethod
+    async def connect(
+        cls,
+        url: str,
+        clock: Clock = REAL_TIME,
+        *,
+        config: LinkConfig | None = None,
+        autopilot: str | None = None,
+        timeout_s: float = 15.0,
+        request_telemetry: bool = True,
+        telemetry_rates_hz: dict[str, float] | None = None,
+        mission_timeouts: MissionTimeouts | None = None,
+    ) -> Vehicle:
+        """Open the link, wait for the autopilot HEARTBEAT, pick the profile (from the
+        heartbeat, or ``autopilot="px4"|"ardupilot"``), request telemetry."""
+        link = MavLink(url, clock=clock, config=config)
+        await link.open()
+        try:
+            hb = await link.wait_heartbeat(timeout_s)
+            profile = (
+                profile_by_name(autopilot) if autopilot else profile_for_autopilot(hb.autopilot)
+            )
+            v = cls(link, profile, mission_timeouts=mission_timeouts)
+            v._on_message(hb)
+            v._task = asyncio.create_task(v._telemetry_loop(), name="vehicle-telemetry")
+            if request_telemetry:
+                await link.request_telemetry(telemetry_rates_hz)
+        except BaseException:
+            await link.close()
+            raise
+        log.info("connected to %s on %s", profile.name, link.endpoint)
+        return v
+
+    async def close(self) -> None:
+        if self.streamer is not None:
+            await self.streamer.stop()
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+        await self.link.close()
+
+    async def __aenter__(self) -> Vehicle:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # ------------------------------------------------------------------ heartbeat loss
+    def on_heartbeat_lost(self, callback: Callable[[], None]) -> None:
+        self.link.on_heartbeat_lost(callback)
+
+    def on_heartbeat_regained(self, callback: Callable[[], None]) -> None:
+        self.link.on_heartbeat_regained(callback)
+
+    @property
+    def heartbeat_lost(self) -> asyncio.Event:
+        return self.link.heartbeat_lost
+
+    # ------------------------------------------------------------------ telemetry
+    async def _telemetry_loop(self) -> None:
+        ts = self.link.target_system
+        with self.link.subscribe(_TELEMETRY_TYPES, lambda m: m.get_srcSystem() == ts) as sub:
+            async for msg in sub:
+                try:
+                    self._on_message(msg)
+                except Exception:  # a malformed message must not kill telemetry
+                    log.exception("telemetry update failed for %s", msg.get_type())
+
+    def _on_message(self, m: Any) -> None:
+        t = self.telemetry
+        kind = m.get_type()
+        if kind == "HEARTBEAT":
+            if m.get_srcComponent() != self.link.target_component:
+                return
+            t.armed = self.profile.is_armed(m.base_mode)
+            t.mode = self.profile.decode_mode(m.custom_mode, m.base_mode)
+            t.last_heartbeat_s = self.clock.now_s()
+        elif kind == "GLOBAL_POSITION_INT":
+            t.lat_deg, t.lon_deg = m.lat * 1e-7, m.lon * 1e-7
+            t.alt_amsl_m, t.alt_rel_m = m.alt * 1e-3, m.relative_alt * 1e-3
+            t.heading_deg = None if m.hdg == 65535 else m.hdg * 0.01
+        elif kind == "LOCAL_POSITION_NED":
+            t.position_ned_m = (m.x, m.y, m.z)
+            t.velocity_ned_m_s = (m.vx, m.vy, m.vz)
+        elif kind == "ATTITUDE":
+            t.attitude_rad = (m.roll, m.pitch, m.yaw)
+        elif kind == "SYS_STATUS":
+            t.battery_remaining_pct = None if m.battery_remaining < 0 else m.battery_remaining
+        elif kind == "EXTENDED_SYS_STATE":
+            t.landed_state = m.landed_state
+        elif kind == "MISSION_CURRENT":
+            t.mission_current = m.seq
+            t.mission_total = getattr(m, "total", None)
+        elif kind == "MISSION_ITEM_REACHED":
+            t.last_item_reached = m.seq
+        elif kind == "HOME_POSITION":
+            t.home = HomePosition(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+        elif kind == "STATUSTEXT":
+            t.status_texts = (t.status_texts + [m.text])[-20:]
+
+    @property
+    def mode(self) -> str | None:
+        return current_mode(self.link, self.profile)
+
+    async def wait_for(
+        self, predicate: Callable[[Telemetry], bool], timeout_s: float, what: str
+    ) -> None:
+        """Poll the telemetry cache until ``predicate`` holds; LinkError naming ``what``."""
+        deadline = self.clock.now_s() + timeout_s
+        while not predicate(self.telemetry):
+            if self.clock.now_s() > deadline:
+                raise LinkError(f"timed out after {timeout_s:g} s waiting for {what}")
+            await self.clock.sleep(0.05)
+
+    async def get_home(self, timeout_s: float = 5.0) -> HomePosition:
+        """Home position (requests HOME_POSITION with MAV_CMD_REQUEST_MESSAGE if unknown)."""
+        if self.telemetry.home is None:
+            with contextlib.suppress(LinkError):
+                await self.command(M.MAV_CMD_REQUEST_MESSAGE, [M.MAVLINK_MSG_ID_HOME_POSITION])
+            await self.wait_for(lambda t: t.home is not None, timeout_s, "HOME_POSITION")
+        assert self.telemetry.home is not None
+        return self.telemetry.home
+
+    # ------------------------------------------------------------------ commands
+    async def command(self, command: int, params: Sequence[float] = ()) -> None:
+        """COMMAND_LONG with ACK and retries; LinkError carries the MAV_RESULT name."""
+        await self.link.command(
+            command, params, timeout_s=self.command_timeout_s, retries=self.command_retries
+        )
+
+    async def set_mode(self, name: str, timeout_s: float = 3.0) -> None:
+        await set_mode(
+            self.link,
+            self.profile,
+            name,
+            timeout_s=timeout_s,
+            ack_timeout_s=self.command_timeout_s,
+            retries=self.command_retries,
+        )
+
+    async def arm(self, *, attempts: int = 10, retry_s: float = 2.0, force: bool = False) -> None:
+        """Arm; retried (``attempts`` x ``retry_s``) because autopilots refuse until the
+        estimator has a position. Confirmed by the HEARTBEAT armed flag."""
+        last: LinkError | None = None
+        for _ in range(attempts):
+            try:
+                await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 21196.0 if force else 0.0])
+                await self.wait_for(lambda t: t.armed, 3.0, "armed in HEARTBEAT")
+                return
+            except LinkError as exc:
+                last = exc
+                log.info("arm refused (%s), retrying", exc)
+                await self.clock.sleep(retry_s)
+        raise LinkError(f"arming failed after {attempts} attempts: {last}")
+
+    async def disarm(self, force: bool = False) -> None:
+        await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 21196.0 if force else 0.0])
+
+    async def takeoff(
+        self, alt_rel_m: float, *, wait: bool = True, timeout_s: float = 60.0
+    ) -> None:
+        """NAV_TAKEOFF to ``alt_rel_m`` above home (PX4: param7 AMSL from HOME_POSITION;
+        ArduPilot: switches to GUIDED first). With ``wait``, returns at 95 % of the height."""
+        home_amsl = None
+        if self.profile.px4_packing:
+            home_amsl = (await self.get_home()).alt_amsl_m
+        cmd = self.profile.takeoff(alt_rel_m, home_amsl)
+        if cmd.required_mode is not None and self.mode != cmd.required_mode:
+            await self.set_mode(cmd.required_mode)
+        await self.command(M.MAV_CMD_NAV_TAKEOFF, cmd.params)
+        if wait:
+            await self.wait_for(
+                lambda t: t.alt_rel_m is not None and t.alt_rel_m >= 0.95 * alt_rel_m,
+                timeout_s,
+                f"takeoff to {alt_rel_m:g} m",
+            )
+
+    # ------------------------------------------------------------------ missions
+    def encode_path(
+        self,
+        waypoints: Sequence[Sequence[float]],
+        home: HomePosition | None = None,
+        options: EncodeOptions | None = None,
+        terrain_amsl_m: Sequence[float] | None = None,
+    ) -> list[MissionItem]:
+        """Planned path ``[(lat_deg, lon_deg, alt_amsl_m)]`` -> items for this autopilot."""
+        h = home or self.telemetry.home
+        if h is None:
+            raise LinkError("no home position yet: pass home= or await get_home() first")
+        return encode_mission(waypoints, h, self.profile, options, terrain_amsl_m)
+
+    async def upload_mission(
+        self, items: Sequence[MissionItem], verify: bool = True
+    ) -> list[MissionItem]:
+        """Upload (and with ``verify`` read back and compare). Returns the items read back
+        (or the sent items without verify)."""
+        if verify:
+            back = await self.missions.upload_verified(items)
+        else:
+            await self.missions.upload(items)
+            back = list(items)
+        self.uploaded = list(items)
+        return back
+
+    async def download_mission(self) -> list[MissionItem]:
+        return await self.missions.download()
+
+    async def clear_mission(self) -> None:
+        await self.missions.clear()
+
+    async def start_mission(self) -> None:
+        """Fly the uploaded mission: AUTO / AUTO.MISSION (ArduPilot on the ground also gets
+        MAV_CMD_MISSION_START)."""
+        await self.set_mode(self.profile.mission_mode)
+        if self.profile.mission_start_from_ground and not self.telemetry.in_air:
+            await self.command(M.MAV_CMD_MISSION_START, [0.0, 0.0])
+
+    async def wait_mission_item(self, seq: int, timeout_s: float = 300.0) -> None:
+        """Wait until MISSION_CURRENT reaches ``seq`` (or beyond)."""
+        await self.wait_for(
+            lambda t: t.mission_current is not None and t.mission_current >= seq,
+            timeout_s,
+            f"mission item {seq}",
+        )
+
+    # ------------------------------------------------------------------ offboard
+    def make_streamer(self, config: StreamerConfig | None = None) -> OffboardStreamer:
+        return OffboardStreamer(self.link, self.profile, config)
+
+    async def start_offboard(
+        self,
+        streamer: OffboardStreamer | None = None,
+        initial_velocity_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> OffboardStreamer:
+        """Start streaming and switch to OFFBOARD (PX4, after >= N setpoints) or GUIDED."""
+        s = streamer or self.streamer or self.make_streamer()
+        self.streamer = s
+        s.set_velocity_ned(*initial_velocity_ned)
+        await s.engage()
+        return s
+
+    async def stop_offboard(self, hold: bool = True) -> None:
+        """Leave velocity control: with ``hold``, switch to the hold mode first, then stop."""
+        if self.streamer is None:
+            return
+        if hold:
+            hold_mode = self.profile.hold_mode
+            if hold_mode == self.profile.offboard_mode:
+                self.streamer.set_velocity_ned(0.0, 0.0, 0.0)
+            else:
+                await self.set_mode(hold_mode)
+        await self.streamer.stop()
+
+    async def resume_mission(self, seq: int, timeout_s: float = 5.0) -> None:
+        """DO_SET_MISSION_CURRENT(seq) then AUTO / AUTO.MISSION, confirmed by HEARTBEAT and
+        MISSION_CURRENT; the setpoint stream (if any) stops after the switch."""
+        await set_mission_current(
+            self.link, seq, timeout_s=timeout_s, ack_timeout_s=self.command_timeout_s
+        )
+        await self.set_mode(self.profile.mission_mode, timeout_s=timeout_s)
+        if self.streamer is not None:
+            await self.streamer.stop()
+        await self.wait_for(
+            lambda t: t.mission_current is not None and t.mission_current >= seq,
+            timeout_s,
+            f"MISSION_CURRENT {seq} after resume",
+        )
+
+    # ------------------------------------------------------------------ ending
+    async def rtl(self) -> None:
+        await self.set_mode(self.profile.rtl_mode)
+        if self.streamer is not None:
+            await self.streamer.stop()
+
+    async def land(self) -> None:
+        await self.set_mode(self.profile.land_mode)
+        if self.streamer is not None:
+            await self.streamer.stop()
+
+    async def wait_landed(self, timeout_s: float = 120.0) -> None:
+        """Until on the ground (EXTENDED_SYS_STATE) and/or disarmed."""
+        await self.wait_for(
+            lambda t: (not t.armed) or (t.landed and (t.alt_rel_m or 0.0) < 1.0),
+            timeout_s,
+            "landing",
+        )
+
+    async def wait_mode(self, name: str, timeout_s: float = 5.0) -> bool:
+        return await wait_mode(self.link, self.profile, name, timeout_s)
+
+
+AutopilotClient = Vehicle
+"""Alias: the issue calls the facade ``Vehicle`` / ``AutopilotClient``."""
