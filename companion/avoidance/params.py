@@ -1,0 +1,112 @@
+"""Parameter structs of the local planner (values and their documentation live in
+``companion/params/avoidance.toml``; load them with :func:`load_avoidance_params`).
+
+Source: reference/cavf.md sections 2.9 (CAVF constants; lambda and b scaled with rho), 3.6 and 5
+(vehicle limits and benchmark protocol) and paper section 4 (ECAVF switches, eqs. 43-50).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+
+from companion.config import load_toml, convert_struct, packaged_params
+from companion.sim.scenarios import ScenarioParams
+
+__all__ = [
+    "FieldParams",
+    "CbfParams",
+    "MethodParams",
+    "VehicleParams",
+    "AvoidanceParams",
+    "load_avoidance_params",
+    "DEFAULT_PARAMS_FILE",
+]
+
+DEFAULT_PARAMS_FILE = "avoidance.toml"
+
+
+class VehicleParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """Double integrator (eq. 16) limits and the shared tracking law (reference/cavf.md 5)."""
+
+    v_max_m_s: float = 30.0
+    a_max_m_s2: float = 10.0
+    uav_radius_m: float = 1.0
+    dt_s: float = 0.01
+    kp_1_s: float = 3.0
+    kv: float = 1.0
+    jacobian_step_over_rho: float = 0.01
+    initial_speed_m_s: float = 0.0
+    detection_range_m: float = 200.0
+
+
+class FieldParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """CAVF constants plus every ECAVF switch (all switches off = the faithful CAVF)."""
+
+    # --- CAVF (reference/cavf.md 2.2-2.8) ---
+    rho_m: float = 40.0
+    lambda_over_rho: float = 0.05
+    b_over_rho2: float = 0.11
+    goal_exponent: float = 0.0
+    braking_inflation: bool = True
+    min_distance_m: float = 0.05
+    walls: bool = True
+    # --- ECAVF relative-velocity factor (eqs. 43-44) ---
+    relative_velocity: bool = False
+    rv_speed_m_s: float = 30.0
+    rv_min_uav_speed_m_s: float = 1.0
+    rv_k_max: float = 1.0e9
+    rv_gate: Literal["obstacle", "closing"] = "obstacle"
+    rv_gamma_scaled: bool = False
+    # --- ECAVF hybrid weights (eqs. 45-49) ---
+    hybrid_weights: bool = False
+    a1: float = 0.9
+    a2: float = 0.1
+    cos_floor: float = 1.0e-3
+    motion_weights: Literal["printed", "approach"] = "printed"
+    # --- ECAVF velocity buffer and speed law (eq. 50) ---
+    buffer_size: int = msgspec.field(default=1)
+    speed_law: bool = False
+    d_od_m: float = 30.0
+    # --- project improvements (off in the paper's rows) ---
+    rho_horizon_s: float = 0.0
+    rho_max_m: float = 1.0e9
+    predictive_normal: bool = False
+    predict_horizon_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.rho_m <= 0 or self.lambda_over_rho <= 0 or self.b_over_rho2 < 0:
+            raise msgspec.ValidationError("rho_m and lambda_over_rho must be > 0, b_over_rho2 >= 0")
+        if self.buffer_size < 1:
+            raise msgspec.ValidationError("buffer_size must be >= 1")
+
+
+class CbfParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """CBF-QP braking-barrier filter (reference/cavf.md section 4, Wang-Ames-Egerstedt 2017)."""
+
+    alpha_1_s: float = 2.0
+    margin_m: float = 2.0
+    brake_fraction: float = 0.8
+
+
+class MethodParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """One benchmark row: ``kind`` selects the controller, ``field`` its vector field."""
+
+    kind: Literal["straight", "field", "cbf"]
+    label: str = ""
+    field: FieldParams = msgspec.field(default_factory=FieldParams)
+    cbf: CbfParams = msgspec.field(default_factory=CbfParams)
+
+
+class AvoidanceParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    vehicle: VehicleParams = msgspec.field(default_factory=VehicleParams)
+    scenarios: ScenarioParams = msgspec.field(default_factory=ScenarioParams)
+    methods: dict[str, MethodParams] = msgspec.field(default_factory=dict)
+
+
+def load_avoidance_params(path: str | Path | None = None) -> AvoidanceParams:
+    """Load the avoidance parameters (default: the packaged ``avoidance.toml``)."""
+    p = packaged_params(DEFAULT_PARAMS_FILE) if path is None else Path(path)
+    return convert_struct(load_toml(p), AvoidanceParams, source=str(p))
