@@ -1,0 +1,258 @@
+"""MqttBus against a real mosquitto: round trip, retained status + last will, QoS 1 across a
+broker restart, reconnect counter, rejects counted, TLS/URL parameters."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.errors import ConfigError
+from companion.messaging.bus import (
+    mission_ack_topic,
+    send,
+    status_topic,
+    telemetry_topic,
+    topic_filter,
+)
+from companion.messaging.mqtt_bus import (
+    MqttBus,
+    MqttParams,
+    load_mqtt_params,
+    mqtt_params_from_url,
+)
+from companion.messaging.schema import (
+    MessageRejected,
+    MissionAck,
+    Status,
+    Telemetry,
+)
+
+pytestmark = pytest.mark.mqtt
+
+FAST = {"reconnect_min_s": 0.05, "reconnect_max_s": 0.3, "connect_timeout_s": 3.0}
+
+
+def params(broker, **kw) -> MqttParams:
+    return MqttParams(host=broker[0], port=broker[1], **{**FAST, **kw})
+
+
+def status(vehicle: str, state: str = "mission", seq: int = 0) -> Status:
+    return Status(vehicle_id=vehicle, state=state, ts=time.time(), seq=seq)
+
+
+def telemetry(vehicle: str, seq: int = 0) -> Telemetry:
+    return Telemetry(
+        vehicle_id=vehicle,
+        frame="ENU",
+        position_m=(1.0, 2.0, 3.0),
+        velocity_m_s=(0.0, 0.5, 0.0),
+        lat_deg=47.0,
+        lon_deg=8.0,
+        alt_amsl_m=500.0,
+        mode="AUTO",
+        armed=True,
+        state="mission",
+        ts=time.time(),
+        seq=seq,
+    )
+
+
+async def test_round_trip_and_counters(mqtt_broker, mqtt_vehicle_id):
+    v = mqtt_vehicle_id
+    async with (
+        MqttBus(params(mqtt_broker), vehicle_id=v) as vehicle,
+        MqttBus(params(mqtt_broker)) as gcs,
+    ):
+        assert await vehicle.wait_connected(5) and await gcs.wait_connected(5)
+        async with gcs.subscribe(topic_filter(None, v)) as sub:
+            await send(vehicle, telemetry(v, seq=7))
+            await vehicle.publish_raw(telemetry_topic(v), b"{not json", qos=1)
+            topic, msg = await sub.next(5)
+            assert topic == telemetry_topic(v)
+            assert isinstance(msg, Telemetry) and msg.seq == 7
+            topic, bad = await sub.next(5)
+            assert isinstance(bad, MessageRejected) and bad.reason == "malformed"
+        assert await vehicle.flush(5)
+        stats = gcs.stats()
+        assert stats.connected and stats.received == 2 and stats.rejected == {"malformed": 1}
+        assert vehicle.stats().published == 2
+        assert vehicle.reconnects == 0
+
+
+async def test_retained_status_delivered_to_late_subscriber(mqtt_broker, mqtt_vehicle_id):
+    v = mqtt_vehicle_id
+    async with MqttBus(params(mqtt_broker), vehicle_id=v) as vehicle:
+        await vehicle.wait_connected(5)
+        await send(vehicle, status(v, "planning"))
+        assert await vehicle.flush(5)
+    async with MqttBus(params(mqtt_broker)) as gcs:
+        await gcs.wait_connected(5)
+        async with gcs.subscribe(status_topic(v)) as sub:
+            _, msg = await sub.next_message(5)
+            assert isinstance(msg, Status) and msg.state == "planning"
+
+
+_VEHICLE_SCRIPT = textwrap.dedent(
+    """
+    import asyncio, sys, time
+    from companion.messaging.bus import send
+    from companion.messaging.mqtt_bus import MqttBus, MqttParams
+    from companion.messaging.schema import Status
+
+    async def main():
+        host, port, v = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+        bus = MqttBus(MqttParams(host=host, port=port, keepalive_s=2), vehicle_id=v)
+        bus.start()
+        await bus.wait_connected(10)
+        await send(bus, Status(vehicle_id=v, state="mission", ts=time.time()))
+        await bus.flush(10)
+        print("ready", flush=True)
+        await asyncio.sleep(60)
+
+    asyncio.run(main())
+    """
+)
+
+
+async def test_last_will_when_process_is_killed(mqtt_broker, mqtt_vehicle_id, tmp_path):
+    v = mqtt_vehicle_id
+    script = tmp_path / "vehicle.py"
+    script.write_text(_VEHICLE_SCRIPT)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        str(script),
+        mqtt_broker[0],
+        str(mqtt_broker[1]),
+        v,
+        stdout=subprocess.PIPE,
+        env=env,
+    )
+    try:
+        assert proc.stdout is not None
+        line = await asyncio.wait_for(proc.stdout.readline(), 20)
+        assert line.strip() == b"ready"
+        async with MqttBus(params(mqtt_broker)) as gcs:
+            await gcs.wait_connected(5)
+            async with gcs.subscribe(status_topic(v)) as sub:
+                _, first = await sub.next_message(5)
+                assert isinstance(first, Status) and first.state == "mission"
+                proc.send_signal(signal.SIGKILL)
+                _, will = await sub.next_message(10)
+                assert isinstance(will, Status) and will.state == "lost"
+                assert will.vehicle_id == v
+        # the will is retained: a newcomer sees "lost"
+        async with MqttBus(params(mqtt_broker)) as late:
+            await late.wait_connected(5)
+            async with late.subscribe(status_topic(v)) as sub:
+                _, msg = await sub.next_message(5)
+                assert isinstance(msg, Status) and msg.state == "lost"
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+        await proc.wait()
+
+
+async def test_abort_connection_fires_will_then_reconnects_and_restores_status(
+    mqtt_broker, mqtt_vehicle_id
+):
+    v = mqtt_vehicle_id
+    async with (
+        MqttBus(params(mqtt_broker, keepalive_s=2), vehicle_id=v) as vehicle,
+        MqttBus(params(mqtt_broker)) as gcs,
+    ):
+        await vehicle.wait_connected(5)
+        await gcs.wait_connected(5)
+        async with gcs.subscribe(status_topic(v)) as sub:
+            await send(vehicle, status(v, "mission"))
+            _, msg = await sub.next_message(5)
+            assert isinstance(msg, Status) and msg.state == "mission"
+            vehicle.abort_connection()
+            _, lost = await sub.next_message(5)
+            assert isinstance(lost, Status) and lost.state == "lost"
+            # reconnected: the last retained status replaces the will
+            _, back = await sub.next_message(5)
+            assert isinstance(back, Status) and back.state == "mission"
+        assert vehicle.reconnects == 1
+        assert vehicle.stats().reconnects == 1
+
+
+async def test_qos1_published_while_broker_down_is_delivered_after_restart(
+    mosquitto, mqtt_vehicle_id
+):
+    v = mqtt_vehicle_id
+    broker = mosquitto.address
+    async with (
+        MqttBus(params(broker), vehicle_id=v) as vehicle,
+        MqttBus(params(broker, client_id=f"gcs-{v}", clean_session=False)) as gcs,
+    ):
+        assert await vehicle.wait_connected(5) and await gcs.wait_connected(5)
+        async with gcs.subscribe(mission_ack_topic(v), qos=1) as sub:
+            mosquitto.stop()
+            assert await vehicle.wait_disconnected(5) and await gcs.wait_disconnected(5)
+            for i in range(5):
+                ack = MissionAck(
+                    request_id=f"r{i}", vehicle_id=v, accepted=True, ts=time.time(), seq=i
+                )
+                await send(vehicle, ack)
+            await send(vehicle, telemetry(v))  # QoS 0 while down: dropped, counted
+            assert vehicle.outbox_size() == 5
+            assert vehicle.stats().dropped == 1
+            await asyncio.sleep(0.3)  # a few failed reconnect attempts
+            mosquitto.start()
+            assert await vehicle.wait_connected(10) and await gcs.wait_connected(10)
+            got = []
+            while len(got) < 5:
+                _, msg = await sub.next_message(10)
+                assert isinstance(msg, MissionAck)
+                if msg.request_id not in got:  # at-least-once: tolerate a duplicate
+                    got.append(msg.request_id)
+            assert got == [f"r{i}" for i in range(5)]
+        assert await vehicle.flush(5)
+        assert vehicle.reconnects == 1 and gcs.reconnects == 1
+        assert vehicle.connect_failures >= 1
+        assert vehicle.last_error
+
+
+async def test_unreachable_broker_keeps_retrying():
+    from tests.conftest import free_port
+
+    bus = MqttBus(MqttParams(port=free_port(), **FAST))
+    async with bus:
+        assert not await bus.wait_connected(0.5)
+        assert bus.connect_failures >= 2
+        assert bus.last_error
+        assert not bus.stats().connected
+
+
+def test_params_from_url_and_toml(tmp_path):
+    p = mqtt_params_from_url("mqtts://ops:s%3Acret@broker.example?ca=/etc/ca.pem&client_id=g1")
+    assert (p.host, p.port, p.tls, p.username, p.password) == (
+        "broker.example",
+        8883,
+        True,
+        "ops",
+        "s:cret",
+    )
+    assert p.ca_path == "/etc/ca.pem" and p.client_id == "g1"
+    assert mqtt_params_from_url("mqtt://10.0.0.2").port == 1883
+    for bad in ("http://h", "mqtt://", "mqtt://h:70000", "mqtt://h?x=1", "mqtt://h/path"):
+        with pytest.raises(ConfigError, match="bad broker URL"):
+            mqtt_params_from_url(bad)
+    defaults = load_mqtt_params()
+    assert defaults.qos["status"] == 1 and defaults.validation.max_age_s["status"] == 0
+    f = tmp_path / "m.toml"
+    f.write_text('[mqtt]\nhost = "b"\nport = 0\n')
+    with pytest.raises(ConfigError, match="port"):
+        load_mqtt_params(f)
+    f.write_text('[mqtt]\ncert_path = "c.pem"\n')
+    with pytest.raises(ConfigError, match="cert_path"):
+        load_mqtt_params(f)
