@@ -344,8 +344,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        assert isinstance(transport, asyncio.DatagramTransport)
-        self.transport = transport
+        self.transport = transport  # type: ignore[assignment]
 
     def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
         if self.learn_peer:
@@ -594,7 +593,8 @@ class MavLink:
     ) -> None:
         st.close()  # one client at a time: the newest wins
         st.writer = writer
-        await self._pump(reader)
+        with contextlib.suppress(asyncio.CancelledError):
+            await self._pump(reader)
 
     async def _pump(self, reader: asyncio.StreamReader) -> None:
         while True:
