@@ -44,10 +44,10 @@ def test_ardupilot_layout_relative_home_at_0() -> None:
 
 
 def test_options_speed_takeoff_none() -> None:
-    its = encode_mission(
-        PATH, HOME, PX4_PROFILE,
-        EncodeOptions(frame=6, takeoff_alt_rel_m=20.0, speed_m_s=8.0, final_action="NONE", acceptance_radius_m=5.0),
-    )  # fmt: skip
+    opt = EncodeOptions(
+        frame=6, takeoff_alt_rel_m=20.0, speed_m_s=8.0, final_action="NONE", acceptance_radius_m=5.0
+    )
+    its = encode_mission(PATH, HOME, PX4_PROFILE, opt)
     assert [i.command for i in its] == [22, 178, 16, 16, 16]
     assert its[0].z == 20.0 and its[1].param2 == 8.0 and its[2].param2 == 5.0
 
