@@ -122,6 +122,7 @@ class Terrain:
     origin_y_m: float = 0.0
     lookup: Lookup = "bilinear"
     peaks: tuple[Peak, ...] = field(default_factory=tuple)
+    _table: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.grid.ndim != 2 or min(self.grid.shape) < 2:
@@ -130,6 +131,18 @@ class Terrain:
             raise ConfigError(f"terrain cell_m must be > 0, got {self.cell_m}")
         if self.lookup not in ("nearest_spso", "bilinear"):
             raise ConfigError(f"terrain lookup must be nearest_spso or bilinear: {self.lookup!r}")
+        # Lookup table: the DEM plus the Peak mountains rasterised on the grid nodes (so one
+        # gather serves both; for bilinear lookups this differs from evaluating eq. (1) exactly
+        # by at most h * cell^2 / (4 s^2), 3 cm for the paper-4km peaks). Without peaks the
+        # nearest_spso table holds the float32 DEM values exactly.
+        rows, cols = self.grid.shape
+        table = self.grid.astype(np.float64)
+        if self.peaks:
+            xs = self.origin_x_m + self.cell_m * np.arange(cols)
+            ys = self.origin_y_m + self.cell_m * np.arange(rows)
+            table = table + peaks_height_m(self.peaks, xs[None, :], ys[:, None])
+        table.setflags(write=False)
+        object.__setattr__(self, "_table", table.ravel())
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -146,42 +159,45 @@ class Terrain:
             self.origin_y_m + (rows - 1) * self.cell_m,
         )
 
-    def dem_height_m(self, x_m: npt.ArrayLike, y_m: npt.ArrayLike) -> FloatArray:
-        """DEM height only (no peaks) at (x, y), by the configured lookup."""
+    def _lookup(self, table: FloatArray, x_m: npt.ArrayLike, y_m: npt.ArrayLike) -> FloatArray:
         x = np.asarray(x_m, dtype=np.float64)
         y = np.asarray(y_m, dtype=np.float64)
         rows, cols = self.shape
-        u = (x - self.origin_x_m) / self.cell_m
-        v = (y - self.origin_y_m) / self.cell_m
-        g = self.grid
+        inv = 1.0 / self.cell_m
+        u = (x - self.origin_x_m) * inv if self.cell_m != 1.0 else x - self.origin_x_m
+        v = (y - self.origin_y_m) * inv if self.cell_m != 1.0 else y - self.origin_y_m
         if self.lookup == "nearest_spso":
             j = np.clip(round_half_away(u), 0, cols - 1).astype(np.intp)
             i = np.clip(round_half_away(v), 0, rows - 1).astype(np.intp)
-            return g[i, j].astype(np.float64)
+            return table[i * cols + j]
         u = np.clip(u, 0.0, cols - 1.0)
         v = np.clip(v, 0.0, rows - 1.0)
-        j0 = np.minimum(np.floor(u).astype(np.intp), cols - 2)
-        i0 = np.minimum(np.floor(v).astype(np.intp), rows - 2)
-        tu = u - j0
-        tv = v - i0
-        h00 = g[i0, j0].astype(np.float64)
-        h01 = g[i0, j0 + 1].astype(np.float64)
-        h10 = g[i0 + 1, j0].astype(np.float64)
-        h11 = g[i0 + 1, j0 + 1].astype(np.float64)
-        top = h00 + (h01 - h00) * tu
-        bot = h10 + (h11 - h10) * tu
-        return np.asarray(top + (bot - top) * tv, dtype=np.float64)
+        j0 = np.minimum(u.astype(np.intp), cols - 2)
+        i0 = np.minimum(v.astype(np.intp), rows - 2)
+        u = u - j0
+        v = v - i0
+        k = i0 * cols + j0
+        h00 = table[k]
+        h01 = table[k + 1]
+        h10 = table[k + cols]
+        h11 = table[k + (cols + 1)]
+        top = h00 + (h01 - h00) * u
+        return np.asarray(top + ((h10 + (h11 - h10) * u) - top) * v, dtype=np.float64)
+
+    def dem_height_m(self, x_m: npt.ArrayLike, y_m: npt.ArrayLike) -> FloatArray:
+        """DEM height only (no peaks) at (x, y), by the configured lookup."""
+        if not self.peaks:
+            return self._lookup(self._table, x_m, y_m)
+        return self._lookup(self.grid.astype(np.float64).ravel(), x_m, y_m)
 
     def peaks_height_m(self, x_m: npt.ArrayLike, y_m: npt.ArrayLike) -> FloatArray:
-        """Eq. (1) alone at (x, y)."""
+        """Eq. (1) alone at (x, y), evaluated exactly."""
         return peaks_height_m(self.peaks, x_m, y_m)
 
     def height_m(self, x_m: npt.ArrayLike, y_m: npt.ArrayLike) -> FloatArray:
-        """Terrain height AMSL at ENU (x, y): DEM (configured lookup) + Peak mountains."""
-        h = self.dem_height_m(x_m, y_m)
-        if self.peaks:
-            h = h + self.peaks_height_m(x_m, y_m)
-        return h
+        """Terrain height AMSL at ENU (x, y): DEM + Peak mountains (eq. 1) by the configured
+        lookup of their sum on the grid nodes; clamped to the grid edge outside it."""
+        return self._lookup(self._table, x_m, y_m)
 
     def window(self, x_min_m: float, x_max_m: float, y_min_m: float, y_max_m: float) -> Terrain:
         """A copy cropped to the cells whose centres fall in the given box (for plots)."""

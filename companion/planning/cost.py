@@ -379,7 +379,8 @@ class PaperCost:
         f4 = prm.a1 * turn_sum + prm.a2 * climb_sum
 
         viol = viol_band + viol_thr
-        total = prm.w1 * f1 + prm.w2 * f2 + prm.w3 * f3 + prm.w4 * f4
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = prm.w1 * f1 + prm.w2 * f2 + prm.w3 * f3 + prm.w4 * f4
         if self.penalty:
             total = total + prm.penalty * viol
         else:
