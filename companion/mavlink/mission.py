@@ -16,6 +16,9 @@ Deviations / choices:
   as ArduPilot and PX4 both accept), unless ``reply_plain_to_plain_request`` is set.
 * The retry counter counts consecutive timeouts *without progress*; any newly requested
   (upload) or received (download) item resets it, so the bound is per item.
+* ``MISSION_ACK(INVALID_SEQUENCE)`` during an upload is not final (ArduPilot NACKs a resent
+  item and continues); if no request follows within the item timeout the upload restarts with
+  ``MISSION_COUNT``. Every other error ACK is final.
 * Downloads request with ``MISSION_REQUEST_INT``, and accept a float ``MISSION_ITEM`` reply too.
 """
 
@@ -232,6 +235,8 @@ class MissionUpload(_Base):
     last_sent: int | None = None
     requests_int: int = 0
     requests_plain: int = 0
+    restart_pending: bool = False
+    nacks_sequence: int = 0
 
     def __post_init__(self) -> None:
         self.name = "mission upload"
@@ -262,6 +267,7 @@ class MissionUpload(_Base):
                 self.requests_int += 1
             else:
                 self.requests_plain += 1
+            self.restart_pending = False
             if seq > self.highest_requested:
                 self.highest_requested = seq
                 self.retries = 0
@@ -277,6 +283,12 @@ class MissionUpload(_Base):
                     self._succeed()
                 else:
                     self.ignored += 1  # stale ACK of an earlier transfer
+                return []
+            if msg.type == M.MAV_MISSION_INVALID_SEQUENCE:
+                # ArduPilot NACKs an unexpected (e.g. resent) item and carries on; PX4 ends the
+                # upload. Not final: if no request follows, the timeout restarts the upload.
+                self.nacks_sequence += 1
+                self.restart_pending = True
                 return []
             where = (
                 f" after item {self.last_sent} of {len(self.items)}"
@@ -294,7 +306,10 @@ class MissionUpload(_Base):
         )
         if not self._timeout(now_s, waiting):
             return [self._ack(M.MAV_MISSION_OPERATION_CANCELLED)]
-        if self.last_sent is None:
+        if self.last_sent is None or self.restart_pending:
+            self.restart_pending = False
+            self.last_sent = None
+            self.highest_requested = -1
             self.deadline_s = now_s + self.timeouts.default_s
             return [self._count()]
         self.deadline_s = now_s + self.timeouts.item_s

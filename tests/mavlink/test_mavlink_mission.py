@@ -133,9 +133,10 @@ def test_upload_ignores_other_systems_and_stale_ack() -> None:
 
 
 RESULTS = [v for v in M.enums["MAV_MISSION_RESULT"] if 0 < v < M.MAV_MISSION_RESULT_ENUM_END]
+FINAL = [r for r in RESULTS if r != M.MAV_MISSION_INVALID_SEQUENCE]
 
 
-@pytest.mark.parametrize("result", RESULTS)
+@pytest.mark.parametrize("result", FINAL)
 def test_upload_every_mission_ack_error_is_final_and_named(result: int) -> None:
     sm = up(3)
     sm.start(0.0)
@@ -300,3 +301,28 @@ def test_compare_ardupilot_rules() -> None:
         "lat/lon" in d for d in compare_missions(sent, moved, skip_seq0=True, compare_params=False)
     )
     assert compare_missions(sent, back[:2])[0].startswith("count differs")
+
+
+def test_invalid_sequence_nack_is_not_final_ardupilot_continues() -> None:
+    sm = up(3)
+    sm.start(0.0)
+    sm.on_message(req(0, plain=True), 0.0)
+    sm.on_message(req(1, plain=True), 0.1)
+    sm.on_message(ack(M.MAV_MISSION_INVALID_SEQUENCE), 0.2)  # NACK of a resent item
+    assert not sm.done
+    assert sm.on_message(req(2, plain=True), 0.25)[0].seq == 2
+    sm.on_message(ack(0), 0.3)
+    assert sm.done and sm.error is None and sm.nacks_sequence == 1
+
+
+def test_invalid_sequence_then_silence_restarts_upload_px4_style() -> None:
+    sm = up(3)
+    sm.start(0.0)
+    sm.on_message(req(0), 0.0)
+    sm.on_message(ack(M.MAV_MISSION_INVALID_SEQUENCE), 0.1)  # PX4 aborted the transfer
+    (restart,) = sm.tick(0.5)
+    assert restart.get_type() == "MISSION_COUNT" and restart.count == 3
+    for s in range(3):
+        sm.on_message(req(s), 0.6)
+    sm.on_message(ack(0), 0.7)
+    assert sm.done and sm.error is None
