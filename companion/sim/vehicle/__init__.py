@@ -1,1 +1,53 @@
-"""companion.sim.vehicle"""
+"""Built-in MAVLink vehicle simulator with PX4 and ArduPilot personalities (docs/simulator.md).
+
+Start one vehicle in-process::
+
+    from companion.clock import ScaledClock
+    from companion.geo.frames import GeoOrigin
+    from companion.sim.vehicle import SimulatorServer, VehicleSim
+
+    vehicle = VehicleSim("px4", GeoOrigin(47.397742, 8.545594, 488.0), ScaledClock(10.0))
+    async with SimulatorServer(vehicle, "udpin:127.0.0.1:0") as server:
+        print(server.client_url())      # udpout:127.0.0.1:<port> for pymavlink
+        print(vehicle.state.mode)        # AUTO.LOITER
+"""
+
+from companion.sim.vehicle.faults import FaultConfig, FaultInjector, LinkFaults
+from companion.sim.vehicle.mission_store import MissionItem, MissionStore
+from companion.sim.vehicle.personality import (
+    ArduPilotPersonality,
+    Personality,
+    Px4Personality,
+    make_personality,
+)
+from companion.sim.vehicle.server import (
+    ListenUrl,
+    SimFleet,
+    SimulatorServer,
+    parse_listen_url,
+    serve,
+    start_fleet,
+)
+from companion.sim.vehicle.vehicle import Link, SigningConfig, VehicleSim, VehicleState
+
+__all__ = [
+    "ArduPilotPersonality",
+    "FaultConfig",
+    "FaultInjector",
+    "Link",
+    "LinkFaults",
+    "ListenUrl",
+    "MissionItem",
+    "MissionStore",
+    "Personality",
+    "Px4Personality",
+    "SigningConfig",
+    "SimFleet",
+    "SimulatorServer",
+    "VehicleSim",
+    "VehicleState",
+    "make_personality",
+    "parse_listen_url",
+    "serve",
+    "start_fleet",
+]

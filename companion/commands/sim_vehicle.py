@@ -1,0 +1,160 @@
+"""``companion sim-vehicle``: run built-in simulated PX4 / ArduPilot vehicles (docs/simulator.md).
+
+Prints one line per vehicle with its listen address and the client URL, then serves until
+Ctrl-C or SIGTERM and shuts down cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from companion.errors import CompanionError
+
+__all__ = ["register"]
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "sim-vehicle",
+        help="run built-in simulated PX4/ArduPilot vehicles speaking MAVLink 2",
+        description=(
+            "Simulated multicopter(s) with PX4 or ArduCopter behaviour over MAVLink 2 "
+            "(UDP listen, UDP send to a fixed peer, or TCP listen)."
+        ),
+    )
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument(
+        "--listen",
+        default="udpin:127.0.0.1:14550",
+        help="udpin:HOST:PORT | udpout:HOST:PORT | tcpin:HOST:PORT (also scheme://HOST:PORT)",
+    )
+    p.add_argument("--home", default="47.397742,8.545594,488.0", help="LAT,LON,AMSL of home")
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated/real time ratio")
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id of the first vehicle")
+    p.add_argument("--count", type=int, default=1, help="vehicles (consecutive ports, sysids)")
+    p.add_argument("--spacing-m", type=float, default=0.0, help="east offset between homes")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
+    p.add_argument("--dup", type=float, default=0.0, help="duplication probability")
+    p.add_argument("--reorder", type=float, default=0.0, help="reordering probability")
+    p.add_argument("--delay-ms", type=float, default=0.0, help="one-way delay (simulated ms)")
+    p.add_argument(
+        "--fault-direction",
+        choices=("both", "tx", "rx"),
+        default="both",
+        help="apply faults to vehicle->client (tx), client->vehicle (rx) or both",
+    )
+    p.add_argument("--fault-seed", type=int, default=0)
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="32-byte MAVLink 2 signing key (raw, or 64 hex characters)",
+    )
+    p.set_defaults(func=_run)
+
+
+def _parse_home(text: str) -> tuple[float, float, float]:
+    try:
+        lat, lon, alt = (float(x) for x in text.split(","))
+    except ValueError:
+        raise CompanionError(f"--home must be LAT,LON,AMSL, got {text!r}") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise CompanionError(f"--home out of range: {text!r}")
+    return lat, lon, alt
+
+
+def load_signing_key(path: str) -> bytes:
+    """A 32-byte key file, raw or hex (whitespace ignored)."""
+    try:
+        raw = open(path, "rb").read()  # noqa: SIM115
+    except OSError as exc:
+        raise CompanionError(f"cannot read signing key {path}: {exc.strerror}") from None
+    if len(raw) == 32:
+        return raw
+    text = raw.decode(errors="replace").strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise CompanionError(f"signing key {path} must be 32 bytes or 64 hex characters")
+    return key
+
+
+def _run(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from companion.clock import ScaledClock
+    from companion.geo.frames import GeoOrigin
+    from companion.sim.vehicle.faults import FaultConfig, LinkFaults
+    from companion.sim.vehicle.server import SimFleet, parse_listen_url
+    from companion.sim.vehicle.vehicle import SigningConfig
+
+    lat, lon, alt = _parse_home(args.home)
+    if not args.speedup > 0:
+        raise CompanionError("--speedup must be > 0")
+    parse_listen_url(args.listen)
+    params: dict[str, float] = {}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        try:
+            params[name.strip()] = float(value)
+        except ValueError:
+            raise CompanionError(f"--param must be NAME=VALUE, got {item!r}") from None
+        if not sep:
+            raise CompanionError(f"--param must be NAME=VALUE, got {item!r}")
+    try:
+        cfg = FaultConfig(
+            loss=args.loss, dup=args.dup, reorder=args.reorder, delay_ms=args.delay_ms
+        )
+    except ValueError as exc:
+        raise CompanionError(str(exc)) from None
+    none = FaultConfig()
+    faults = LinkFaults(
+        tx=cfg if args.fault_direction in ("both", "tx") else none,
+        rx=cfg if args.fault_direction in ("both", "rx") else none,
+        seed=args.fault_seed,
+    )
+    signing = SigningConfig(load_signing_key(args.signing_key)) if args.signing_key else None
+
+    async def main() -> None:
+        try:
+            fleet = SimFleet(
+                args.autopilot,
+                GeoOrigin(lat, lon, alt),
+                args.count,
+                args.listen,
+                clock=ScaledClock(args.speedup),
+                base_sysid=args.sysid,
+                faults=faults,
+                signing=signing,
+                params=params,
+                spacing_m=args.spacing_m,
+            )
+        except ValueError as exc:
+            raise CompanionError(str(exc)) from None
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            await fleet.start()
+        except OSError as exc:
+            raise CompanionError(f"cannot open {args.listen}: {exc.strerror or exc}") from None
+        try:
+            for s in fleet.servers:
+                print(
+                    f"sim-vehicle {args.autopilot} sysid {s.vehicle.sysid} on {s.url}"
+                    f" (pymavlink {s.client_url('pymavlink')}, MAVSDK {s.client_url('mavsdk')})"
+                    f" speedup {args.speedup:g}",
+                    flush=True,
+                )
+            await stop.wait()
+        finally:
+            await fleet.close()
+            print("sim-vehicle: stopped", flush=True)
+
+    asyncio.run(main())
+    return 0

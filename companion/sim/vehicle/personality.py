@@ -1,0 +1,538 @@
+"""Autopilot personalities of the built-in vehicle simulator: every PX4/ArduCopter difference.
+
+One class per firmware holds what differs between PX4 and ArduCopter as seen over MAVLink:
+heartbeat identity and mode encoding, parameters and their defaults, which modes arm and take
+off, offboard/GUIDED rules and timeouts, mission-protocol quirks and default telemetry streams.
+``vehicle.py`` runs the shared physics and mode logic and asks the personality whenever the two
+firmwares disagree.
+
+Sources (reference/autopilot-and-ecosystem.md): section 1 (PX4 offboard, ``px4_custom_mode.h``
+main/sub modes, ``COM_OF_LOSS_T``/``COM_OBL_RC_ACT``, ``COM_DISARM_PRFLT``, takeoff param7 AMSL),
+section 2 (ArduCopter GUIDED, ``Mode::Number``, ``GUID_TIMEOUT``, relative takeoff altitude,
+``DISARM_DELAY``), section 3 (mission protocol, PX4 frame whitelist, ArduPilot seq 0 = home and
+float rounding) and "Observed ArduCopter SITL behaviour" (MISSION_REQUEST during upload, streams
+must be requested per link, stays in AUTO after the last waypoint). Parameter defaults are the
+firmware defaults named there; the rest (``MPC_*``, ``WPNAV_*``, ``RTL_*``, ``LAND_*``) are the
+documented PX4 v1.15 / ArduCopter 4.5 defaults.
+
+Deliberate simplifications, also listed in docs/simulator.md: the simulated vehicle has no RC, so
+PX4 refuses the manual modes (MANUAL/ALTCTL/POSCTL/STABILIZED/ACRO), and the ``COM_OBL_RC_ACT``
+stick modes 0-2 (Position/Altitude/Stabilized) fall back to Hold (AUTO.LOITER); ArduCopter's
+pilot modes (STABILIZE, ALT_HOLD, LOITER, POSHOLD, BRAKE) all hold position.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+__all__ = [
+    "ParamSpec",
+    "Personality",
+    "Px4Personality",
+    "ArduPilotPersonality",
+    "make_personality",
+    "Behaviour",
+    "PersonalityName",
+]
+
+PersonalityName = Literal["px4", "ardupilot"]
+
+# What the shared vehicle logic does in a mode.
+Behaviour = Literal["hold", "takeoff", "mission", "rtl", "land", "external", "idle"]
+
+M = mavlink
+INT32 = M.MAV_PARAM_TYPE_INT32
+INT16 = M.MAV_PARAM_TYPE_INT16
+INT8 = M.MAV_PARAM_TYPE_INT8
+REAL32 = M.MAV_PARAM_TYPE_REAL32
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSpec:
+    """One autopilot parameter: name (<= 16 chars), default value and MAV_PARAM_TYPE."""
+
+    name: str
+    default: float
+    type: int = REAL32
+
+
+@dataclass(frozen=True, slots=True)
+class ModeInfo:
+    name: str
+    behaviour: Behaviour
+
+
+class Personality:
+    """Base class; the two subclasses fill in every field and hook."""
+
+    name: ClassVar[PersonalityName]
+    autopilot: ClassVar[int]
+    params: ClassVar[tuple[ParamSpec, ...]]
+    # Mode key: PX4 (main, sub) tuple, ArduCopter mode number.
+    modes: ClassVar[dict[object, ModeInfo]]
+    initial_mode: ClassVar[object]
+    hold_mode: ClassVar[object]
+    mission_mode: ClassVar[object]
+    rtl_mode: ClassVar[object]
+    land_mode: ClassVar[object]
+    external_mode: ClassVar[object]  # PX4 OFFBOARD / ArduCopter GUIDED
+    # Mission protocol.
+    upload_request_msg: ClassVar[str]  # "MISSION_REQUEST_INT" or "MISSION_REQUEST"
+    seq0_is_home: ClassVar[bool]
+    atomic_upload: ClassVar[bool]
+    mission_frames: ClassVar[frozenset[int]]
+    mission_capacity: ClassVar[int]
+    mission_retry_s: ClassVar[float]  # re-request period of a missing item
+    mission_timeout_s: ClassVar[float]  # give up an upload after this long without progress
+    mission_types: ClassVar[frozenset[int]]
+    param_encoding_bytewise: ClassVar[bool]
+    flight_sw_version: ClassVar[int]
+    default_streams_hz: ClassVar[dict[int, float]]
+
+    # --- modes -------------------------------------------------------------------------------
+    def custom_mode(self, mode: object) -> int:
+        raise NotImplementedError
+
+    def mode_from_custom(self, custom_mode: int) -> object | None:
+        raise NotImplementedError
+
+    def mode_from_do_set_mode(self, p1: float, p2: float, p3: float) -> object | None:
+        raise NotImplementedError
+
+    def mode_name(self, mode: object) -> str:
+        return self.modes[mode].name
+
+    def behaviour(self, mode: object) -> Behaviour:
+        return self.modes[mode].behaviour
+
+    def base_mode(self, mode: object, armed: bool) -> int:
+        raise NotImplementedError
+
+    def mode_allowed_without_rc(self, mode: object) -> bool:
+        return True
+
+    def armable(self, mode: object) -> bool:
+        return True
+
+    # --- speeds and limits (SI units) -------------------------------------------------------
+    def cruise_speed_m_s(self, p: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def max_xy_speed_m_s(self, p: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def climb_speed_m_s(self, p: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def descent_speed_m_s(self, p: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def takeoff_speed_m_s(self, p: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def land_speed_m_s(self, p: dict[str, float], agl_m: float) -> float:
+        raise NotImplementedError
+
+    def xy_accel_m_s2(self, p: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def acceptance_radius_m(self, p: dict[str, float], param2: float) -> float:
+        raise NotImplementedError
+
+    def rtl_alt_rel_m(self, p: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    # --- timeouts --------------------------------------------------------------------------
+    def external_loss_timeout_s(self, p: dict[str, float]) -> float:
+        raise NotImplementedError
+
+    def ground_disarm_s(self, p: dict[str, float]) -> float:
+        """Auto-disarm delay when armed on the ground without taking off (<= 0: never)."""
+        raise NotImplementedError
+
+    def landed_disarm_s(self, p: dict[str, float]) -> float:
+        """Auto-disarm delay after landing."""
+        raise NotImplementedError
+
+    # --- mission items ----------------------------------------------------------------------
+    def store_item_fields(
+        self, frame: int, command: int, params: tuple[float, float, float, float], z: float
+    ) -> tuple[tuple[float, float, float, float], float]:
+        """How the firmware stores an item: the params and z it will read back."""
+        return params, z
+
+    def mission_frame_ok(self, frame: int) -> bool:
+        return frame in self.mission_frames
+
+    def capabilities(self) -> int:
+        raise NotImplementedError
+
+
+def _px4_mode(name: str, behaviour: Behaviour) -> ModeInfo:
+    return ModeInfo(name, behaviour)
+
+
+class Px4Personality(Personality):
+    """PX4 v1.15-like multicopter."""
+
+    name = "px4"
+    autopilot = M.MAV_AUTOPILOT_PX4
+    MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7
+    READY, TAKEOFF, LOITER, MISSION, RTL, LAND = 1, 2, 3, 4, 5, 6
+    modes: ClassVar[dict[object, ModeInfo]] = {
+        (1, 0): ModeInfo("MANUAL", "hold"),
+        (2, 0): ModeInfo("ALTCTL", "hold"),
+        (3, 0): ModeInfo("POSCTL", "hold"),
+        (4, 1): ModeInfo("AUTO.READY", "hold"),
+        (4, 2): ModeInfo("AUTO.TAKEOFF", "takeoff"),
+        (4, 3): ModeInfo("AUTO.LOITER", "hold"),
+        (4, 4): ModeInfo("AUTO.MISSION", "mission"),
+        (4, 5): ModeInfo("AUTO.RTL", "rtl"),
+        (4, 6): ModeInfo("AUTO.LAND", "land"),
+        (5, 0): ModeInfo("ACRO", "hold"),
+        (6, 0): ModeInfo("OFFBOARD", "external"),
+        (7, 0): ModeInfo("STABILIZED", "hold"),
+    }
+    initial_mode = (4, 3)
+    hold_mode = (4, 3)
+    mission_mode = (4, 4)
+    rtl_mode = (4, 5)
+    land_mode = (4, 6)
+    external_mode = (6, 0)
+    takeoff_mode = (4, 2)
+    upload_request_msg = "MISSION_REQUEST_INT"
+    seq0_is_home = False
+    atomic_upload = True
+    # mavlink_mission.cpp: GLOBAL 0/5, GLOBAL_RELATIVE_ALT 3/6, MISSION 2; terrain 10/11 refused.
+    mission_frames = frozenset({0, 2, 3, 5, 6})
+    mission_capacity = 2000
+    mission_retry_s = 0.25  # MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT
+    mission_timeout_s = 5.0  # MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT
+    mission_types = frozenset({0, 1, 2})
+    param_encoding_bytewise = True
+    flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0 release
+    default_streams_hz: ClassVar[dict[int, float]] = {
+        M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+        M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+        M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+        M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 5.0,
+        M.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+        M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+        M.MAVLINK_MSG_ID_VFR_HUD: 2.0,
+    }
+    params = (
+        ParamSpec("MAV_SYS_ID", 1, INT32),
+        ParamSpec("COM_OF_LOSS_T", 1.0),
+        ParamSpec("COM_OBL_RC_ACT", 0, INT32),
+        ParamSpec("COM_DISARM_PRFLT", 10.0),
+        ParamSpec("COM_DISARM_LAND", 2.0),
+        ParamSpec("COM_RCL_EXCEPT", 0, INT32),
+        ParamSpec("COM_OBC_LOSS_T", 5.0),
+        ParamSpec("MIS_TAKEOFF_ALT", 2.5),
+        ParamSpec("MPC_XY_VEL_MAX", 12.0),
+        ParamSpec("MPC_XY_CRUISE", 5.0),
+        ParamSpec("MPC_Z_VEL_MAX_UP", 3.0),
+        ParamSpec("MPC_Z_VEL_MAX_DN", 1.5),
+        ParamSpec("MPC_TKO_SPEED", 1.5),
+        ParamSpec("MPC_LAND_SPEED", 0.7),
+        ParamSpec("MPC_LAND_ALT2", 5.0),
+        ParamSpec("MPC_ACC_HOR_MAX", 5.0),
+        ParamSpec("NAV_ACC_RAD", 10.0),
+        ParamSpec("NAV_MC_ALT_RAD", 0.8),
+        ParamSpec("RTL_RETURN_ALT", 60.0),
+        ParamSpec("MAV_FWDEXTSP", 1, INT32),
+    )
+
+    def custom_mode(self, mode: object) -> int:
+        main, sub = mode  # type: ignore[misc]
+        return (int(main) << 16) | (int(sub) << 24)
+
+    def mode_from_custom(self, custom_mode: int) -> object | None:
+        main = (custom_mode >> 16) & 0xFF
+        sub = (custom_mode >> 24) & 0xFF
+        return self._lookup(main, sub)
+
+    def _lookup(self, main: int, sub: int) -> object | None:
+        if main == self.AUTO and sub == 0:
+            sub = self.LOITER
+        key = (main, sub if main == self.AUTO else 0)
+        return key if key in self.modes else None
+
+    def mode_from_do_set_mode(self, p1: float, p2: float, p3: float) -> object | None:
+        if not int(p1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return None
+        return self._lookup(int(p2), int(p3))
+
+    def base_mode(self, mode: object, armed: bool) -> int:
+        main, _sub = mode  # type: ignore[misc]
+        flags = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if main in (self.MANUAL, self.ACRO, self.STABILIZED, self.ALTCTL, self.POSCTL):
+            flags |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if main != self.MANUAL:
+            flags |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if main in (self.POSCTL, self.AUTO, self.OFFBOARD):
+            flags |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if main in (self.AUTO, self.OFFBOARD):
+            flags |= M.MAV_MODE_FLAG_AUTO_ENABLED
+        if armed:
+            flags |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return flags
+
+    def mode_allowed_without_rc(self, mode: object) -> bool:
+        main, _sub = mode  # type: ignore[misc]
+        return main in (self.AUTO, self.OFFBOARD)
+
+    def cruise_speed_m_s(self, p: dict[str, float]) -> float:
+        return min(p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"])
+
+    def max_xy_speed_m_s(self, p: dict[str, float]) -> float:
+        return p["MPC_XY_VEL_MAX"]
+
+    def climb_speed_m_s(self, p: dict[str, float]) -> float:
+        return p["MPC_Z_VEL_MAX_UP"]
+
+    def descent_speed_m_s(self, p: dict[str, float]) -> float:
+        return p["MPC_Z_VEL_MAX_DN"]
+
+    def takeoff_speed_m_s(self, p: dict[str, float]) -> float:
+        return p["MPC_TKO_SPEED"]
+
+    def land_speed_m_s(self, p: dict[str, float], agl_m: float) -> float:
+        return p["MPC_LAND_SPEED"] if agl_m < p["MPC_LAND_ALT2"] else p["MPC_Z_VEL_MAX_DN"]
+
+    def xy_accel_m_s2(self, p: dict[str, float]) -> float:
+        return p["MPC_ACC_HOR_MAX"]
+
+    def acceptance_radius_m(self, p: dict[str, float], param2: float) -> float:
+        return param2 if param2 > 0 else p["NAV_ACC_RAD"]
+
+    def rtl_alt_rel_m(self, p: dict[str, float]) -> float:
+        return p["RTL_RETURN_ALT"]
+
+    def external_loss_timeout_s(self, p: dict[str, float]) -> float:
+        return p["COM_OF_LOSS_T"]
+
+    def ground_disarm_s(self, p: dict[str, float]) -> float:
+        return p["COM_DISARM_PRFLT"]
+
+    def landed_disarm_s(self, p: dict[str, float]) -> float:
+        return p["COM_DISARM_LAND"]
+
+    def offboard_loss_mode(self, p: dict[str, float]) -> object | None:
+        """Mode entered when the offboard stream is lost (``COM_OBL_RC_ACT``); None = disarm.
+
+        0 Position, 1 Altitude, 2 Stabilized need sticks; without RC they fall back to Hold.
+        """
+        act = int(p["COM_OBL_RC_ACT"])
+        if act == 3:
+            return self.rtl_mode
+        if act == 4:
+            return self.land_mode
+        if act in (6, 7):
+            return None
+        return self.hold_mode
+
+    def capabilities(self) -> int:
+        return (
+            M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+        )
+
+
+class ArduPilotPersonality(Personality):
+    """ArduCopter 4.5-like quadcopter."""
+
+    name = "ardupilot"
+    autopilot = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND = 0, 2, 3, 4, 5, 6, 9
+    modes: ClassVar[dict[object, ModeInfo]] = {
+        0: ModeInfo("STABILIZE", "hold"),
+        2: ModeInfo("ALT_HOLD", "hold"),
+        3: ModeInfo("AUTO", "mission"),
+        4: ModeInfo("GUIDED", "external"),
+        5: ModeInfo("LOITER", "hold"),
+        6: ModeInfo("RTL", "rtl"),
+        9: ModeInfo("LAND", "land"),
+        16: ModeInfo("POSHOLD", "hold"),
+        17: ModeInfo("BRAKE", "hold"),
+        21: ModeInfo("SMART_RTL", "rtl"),
+    }
+    initial_mode = 0
+    hold_mode = 5
+    mission_mode = 3
+    rtl_mode = 6
+    land_mode = 9
+    external_mode = 4
+    upload_request_msg = "MISSION_REQUEST"  # observed on ArduCopter 4.7 SITL
+    seq0_is_home = True
+    atomic_upload = False
+    mission_frames = frozenset({0, 2, 3, 5, 6, 10, 11})
+    mission_capacity = 724  # typical 15 kB storage on a Pixhawk-class board
+    mission_retry_s = 1.0
+    mission_timeout_s = 8.0
+    mission_types = frozenset({0, 1, 2})
+    param_encoding_bytewise = False
+    flight_sw_version = (4 << 24) | (5 << 16) | (7 << 8) | 255  # 4.5.7 official
+    default_streams_hz: ClassVar[dict[int, float]] = {M.MAVLINK_MSG_ID_HEARTBEAT: 1.0}
+    # REQUEST_DATA_STREAM groups (ArduCopter GCS_MAVLink_Copter.cpp STREAM_*_msgs, reduced to
+    # the messages this simulator produces).
+    data_stream_groups: ClassVar[dict[int, tuple[int, ...]]] = {
+        M.MAV_DATA_STREAM_EXTENDED_STATUS: (
+            M.MAVLINK_MSG_ID_SYS_STATUS,
+            M.MAVLINK_MSG_ID_MISSION_CURRENT,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT,
+        ),
+        M.MAV_DATA_STREAM_POSITION: (
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        ),
+        M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+        M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
+        M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,),
+    }
+    params = (
+        ParamSpec("SYSID_THISMAV", 1, INT16),
+        ParamSpec("GUID_TIMEOUT", 3.0),
+        ParamSpec("WPNAV_SPEED", 1000.0),
+        ParamSpec("WPNAV_RADIUS", 200.0),
+        ParamSpec("WPNAV_SPEED_UP", 250.0),
+        ParamSpec("WPNAV_SPEED_DN", 150.0),
+        ParamSpec("WPNAV_ACCEL", 250.0),
+        ParamSpec("LAND_SPEED", 50, INT16),
+        ParamSpec("LAND_ALT_LOW", 1000, INT16),
+        ParamSpec("RTL_ALT", 1500, INT32),
+        ParamSpec("DISARM_DELAY", 10, INT8),
+        ParamSpec("FS_GCS_ENABLE", 0, INT8),
+        ParamSpec("WP_YAW_BEHAVIOR", 2, INT8),
+        ParamSpec("AUTO_OPTIONS", 0, INT32),
+    )
+
+    def custom_mode(self, mode: object) -> int:
+        return int(mode)  # type: ignore[call-overload]
+
+    def mode_from_custom(self, custom_mode: int) -> object | None:
+        return custom_mode if custom_mode in self.modes else None
+
+    def mode_from_do_set_mode(self, p1: float, p2: float, p3: float) -> object | None:
+        if not int(p1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return None
+        return self.mode_from_custom(int(p2))
+
+    def base_mode(self, mode: object, armed: bool) -> int:
+        # GCS_Copter::base_mode(): stabilize + manual input always, guided for nav modes.
+        flags = (
+            M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        )
+        if mode in (3, 4, 5, 6, 16, 17, 21):
+            flags |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if armed:
+            flags |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return flags
+
+    def armable(self, mode: object) -> bool:
+        # Copter: AUTO (without AUTO_OPTIONS), RTL, LAND, SMART_RTL are not armable modes.
+        return mode not in (3, 6, 9, 21)
+
+    def cruise_speed_m_s(self, p: dict[str, float]) -> float:
+        return p["WPNAV_SPEED"] / 100.0
+
+    def max_xy_speed_m_s(self, p: dict[str, float]) -> float:
+        return max(p["WPNAV_SPEED"] / 100.0, 0.2)
+
+    def climb_speed_m_s(self, p: dict[str, float]) -> float:
+        return p["WPNAV_SPEED_UP"] / 100.0
+
+    def descent_speed_m_s(self, p: dict[str, float]) -> float:
+        return p["WPNAV_SPEED_DN"] / 100.0
+
+    def takeoff_speed_m_s(self, p: dict[str, float]) -> float:
+        return p["WPNAV_SPEED_UP"] / 100.0
+
+    def land_speed_m_s(self, p: dict[str, float], agl_m: float) -> float:
+        if agl_m < p["LAND_ALT_LOW"] / 100.0:
+            return p["LAND_SPEED"] / 100.0
+        return p["WPNAV_SPEED_DN"] / 100.0
+
+    def xy_accel_m_s2(self, p: dict[str, float]) -> float:
+        return max(p["WPNAV_ACCEL"] / 100.0, 0.5)
+
+    def acceptance_radius_m(self, p: dict[str, float], param2: float) -> float:
+        return param2 if param2 > 0 else p["WPNAV_RADIUS"] / 100.0
+
+    def rtl_alt_rel_m(self, p: dict[str, float]) -> float:
+        return p["RTL_ALT"] / 100.0
+
+    def external_loss_timeout_s(self, p: dict[str, float]) -> float:
+        return p["GUID_TIMEOUT"]
+
+    def ground_disarm_s(self, p: dict[str, float]) -> float:
+        return p["DISARM_DELAY"]
+
+    def landed_disarm_s(self, p: dict[str, float]) -> float:
+        return 1.0  # land_complete -> disarm in LAND/RTL (land detector ~1 s)
+
+    def store_item_fields(
+        self, frame: int, command: int, params: tuple[float, float, float, float], z: float
+    ) -> tuple[tuple[float, float, float, float], float]:
+        # AP_Mission packs items: altitude as int32 centimetres, waypoint hold time, acceptance
+        # radius and pass-by as small integers (uint8/uint16), unused params dropped to 0.
+        z_cm = z if frame == 2 else round(z * 100.0) / 100.0
+        p1, p2, p3, p4 = params
+        if command == M.MAV_CMD_NAV_WAYPOINT:
+            out = (float(round(p1)), float(min(255, max(0, round(p2)))), float(round(p3)), 0.0)
+        elif command == M.MAV_CMD_NAV_TAKEOFF or command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            out = (0.0, 0.0, 0.0, 0.0)
+        elif command == M.MAV_CMD_NAV_LAND:
+            out = (float(round(p1)), 0.0, 0.0, 0.0 if math.isnan(p4) else float(round(p4)))
+        else:
+            out = tuple(float(math.nan if math.isnan(v) else v) for v in params)  # type: ignore[assignment]
+        return out, z_cm
+
+    def capabilities(self) -> int:
+        return (
+            M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+            | M.MAV_PROTOCOL_CAPABILITY_TERRAIN
+            | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+        )
+
+
+@dataclass(slots=True)
+class _Registry:
+    classes: dict[str, type[Personality]] = field(
+        default_factory=lambda: {"px4": Px4Personality, "ardupilot": ArduPilotPersonality}
+    )
+
+
+def make_personality(name: str) -> Personality:
+    """``"px4"`` or ``"ardupilot"`` (also ``"apm"``, ``"arducopter"``) -> a personality."""
+    key = {"apm": "ardupilot", "arducopter": "ardupilot"}.get(name.lower(), name.lower())
+    classes = _Registry().classes
+    if key not in classes:
+        raise ValueError(f"unknown autopilot personality {name!r} (px4 or ardupilot)")
+    return classes[key]()
