@@ -158,3 +158,28 @@ def test_out_is_a_file(tmp_path, capsys):
     f.write_text("x")
     rc, _, se = run(capsys, "--world", "spso-christmas", "--scenario", "reference", "--out", str(f))
     assert rc == 2 and "not a directory" in se and se.count("\n") == 1
+
+
+def test_progress_bar_only_on_a_terminal(monkeypatch):
+    import io
+    import sys
+
+    from companion.commands.plan import _Progress
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    tty = Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    p = _Progress("aspso")
+    p(1, 4, 10.0)
+    p(4, 4, 5.0)
+    p.close()
+    assert "aspso" in tty.getvalue() and "best 5" in tty.getvalue()
+    pipe = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", pipe)
+    q = _Progress("aspso")
+    q(1, 4, 10.0)
+    q.close()
+    assert pipe.getvalue() == ""
