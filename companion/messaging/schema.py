@@ -479,10 +479,10 @@ def decode_message(
         raise MessageRejected("oversized", f"{len(data)} bytes > limit {max_bytes}")
     try:
         envelope = _ENVELOPE_DECODER.decode(data)
+    except msgspec.ValidationError as exc:  # a subclass of DecodeError: test it first
+        raise MessageRejected("schema", _trim(str(exc))) from None
     except msgspec.DecodeError as exc:
         raise MessageRejected("malformed", _trim(str(exc))) from None
-    except msgspec.ValidationError as exc:
-        raise MessageRejected("schema", _trim(str(exc))) from None
     if envelope.v != SCHEMA_VERSION:
         raise MessageRejected("version", f"v={envelope.v}, this service speaks v={SCHEMA_VERSION}")
     typ = MESSAGE_TYPES.get(envelope.type)
