@@ -8,7 +8,8 @@ same message only in GUIDED, ``GUID_TIMEOUT`` 3 s; position targets never time o
 Behaviour: :meth:`OffboardStreamer.set_velocity_ned` stores the latest velocity and its time.
 A task sends ``SET_POSITION_TARGET_LOCAL_NED`` at ``rate_hz`` on an absolute schedule of the
 injected clock. Watchdog: when the latest velocity is older than ``stale_after_s`` (default 2
-periods) the streamer sends zero velocity and reports ``stale``; if the producer stays silent
+periods) the streamer sends zero velocity (at once: the task also wakes at that deadline, so
+the reaction does not wait for the next tick) and reports ``stale``; if the producer stays silent
 for ``hold_after_s`` more, it asks for a hold and reports ``hold``: PX4 switches to
 AUTO.LOITER; ArduPilot (hold_mode GUIDED) streams a position target at the current
 LOCAL_POSITION_NED (or switches to the profile's hold mode if that is not GUIDED). A fresh
@@ -100,6 +101,7 @@ class OffboardStreamer:
         self.stale_event = asyncio.Event()
         self.hold_event = asyncio.Event()
         self._listeners: list[Callable[[StreamState], None]] = []
+        self._engaging = False
 
     # ------------------------------------------------------------------ producer side
     def set_velocity_ned(
@@ -199,7 +201,7 @@ class OffboardStreamer:
         if self.state == "streaming" and age > cfg.stale_s:
             self._set_state("stale")
             self.last_stale_reaction_s = age - cfg.stale_s
-        if self.state == "stale" and age > cfg.stale_s + cfg.hold_after_s:
+        if self.state == "stale" and age > cfg.stale_s + cfg.hold_after_s and not self._engaging:
             self._request_hold()
 
     def _request_hold(self) -> None:
@@ -222,18 +224,29 @@ class OffboardStreamer:
             logging.getLogger(__name__).error("hold after producer stall failed: %s", exc)
 
     async def _run(self) -> None:
+        """Send on an absolute schedule; also wake exactly at the producer's staleness deadline
+        so the zero-velocity setpoint goes out at the threshold, not at the next tick."""
         period = self.config.period_s
         next_t = self.clock.now_s()
         while True:
             now = self.clock.now_s()
-            self._watchdog(now)
-            with contextlib.suppress(LinkError):  # no target discovered yet
-                self._setpoint(now)
-            next_t += period
-            now = self.clock.now_s()
-            if next_t < now - period:  # fell behind (busy loop): resync, do not burst
-                next_t = now
-            await self.clock.sleep(next_t - now)
+            if now >= next_t - 1e-9:
+                self._watchdog(now)
+                with contextlib.suppress(LinkError):  # no target discovered yet
+                    self._setpoint(now)
+                next_t += period
+                if next_t < now - period:  # fell behind (busy loop): resync, do not burst
+                    next_t = now + period
+            else:  # woke at the staleness deadline
+                before = self.state
+                self._watchdog(now)
+                if before == "streaming" and self.state != "streaming":
+                    with contextlib.suppress(LinkError):
+                        self._setpoint(now)
+            wake = next_t
+            if self.state == "streaming" and self._v_t_s is not None:
+                wake = min(wake, self._v_t_s + self.config.stale_s + 1e-6)
+            await self.clock.sleep(max(0.0, wake - self.clock.now_s()))
 
     def start(self) -> None:
         """Start streaming (zero velocity until the producer sets one)."""
@@ -250,23 +263,31 @@ class OffboardStreamer:
     async def engage(self) -> None:
         """Start the stream if needed and switch to OFFBOARD / GUIDED, confirmed by heartbeat.
 
-        PX4: wait until ``min_setpoints_before_switch`` setpoints went out first.
+        PX4: wait until ``min_setpoints_before_switch`` setpoints went out first. The last
+        velocity set (zero by default) is streamed meanwhile; the watchdog zeroes it if it goes
+        stale but does not escalate to hold until the switch is done.
         """
         if self.state == "hold":
             self._task_cancel()
             self.state = "idle"
         self.set_velocity_ned(*self._v_ned)
         self.start()
-        need = self.sent + self.profile.min_setpoints_before_switch
-        if self.profile.stream_before_switch:
-            while self.sent < need:
-                await self.clock.sleep(self.config.period_s / 2)
-        await set_mode(
-            self.link,
-            self.profile,
-            self.profile.offboard_mode,
-            timeout_s=self.config.engage_timeout_s,
-        )
+        self._engaging = True  # no hold escalation while the mode switch is in flight
+        try:
+            need = self.sent + self.profile.min_setpoints_before_switch
+            if self.profile.stream_before_switch:
+                while self.sent < need:
+                    await self.clock.sleep(self.config.period_s / 2)
+            await set_mode(
+                self.link,
+                self.profile,
+                self.profile.offboard_mode,
+                timeout_s=self.config.engage_timeout_s,
+            )
+        finally:
+            self._engaging = False
+        # the producer gets a fresh staleness window from now on
+        self.set_velocity_ned(*self._v_ned)
 
     def _task_cancel(self) -> None:
         if self._task is not None:
