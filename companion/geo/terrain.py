@@ -131,9 +131,9 @@ class Terrain:
             raise ConfigError(f"terrain cell_m must be > 0, got {self.cell_m}")
         if self.lookup not in ("nearest_spso", "bilinear"):
             raise ConfigError(f"terrain lookup must be nearest_spso or bilinear: {self.lookup!r}")
-        # Lookup table: the DEM plus the Peak mountains rasterised on the grid nodes (so one
-        # gather serves both; for bilinear lookups this differs from evaluating eq. (1) exactly
-        # by at most h * cell^2 / (4 s^2), 3 cm for the paper-4km peaks). Without peaks the
+        # Lookup table: the DEM plus the Peak mountains rasterised on the grid nodes, so one
+        # gather serves both. For bilinear lookups this differs from evaluating eq. (1) exactly
+        # by at most h * cell^2 / (2 s^2) (6 cm for the paper-4km peaks). Without peaks the
         # nearest_spso table holds the float32 DEM values exactly.
         rows, cols = self.grid.shape
         table = self.grid.astype(np.float64)
