@@ -28,7 +28,7 @@ passed in (simulated seconds).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -48,7 +48,7 @@ KNOWN_COMMANDS = frozenset(
      5002, 5003, 5004, 5100}
 )  # fmt: skip
 
-Partner = Hashable  # (link, sysid, compid)
+Partner = tuple[Any, int, int]  # (link, sysid, compid)
 
 
 @dataclass(frozen=True, slots=True)
@@ -335,5 +335,4 @@ class MissionStore:
 
 
 def _partner_ids(partner: Partner) -> tuple[int, int]:
-    _link, sysid, compid = partner  # type: ignore[misc]
-    return int(sysid), int(compid)
+    return int(partner[1]), int(partner[2])

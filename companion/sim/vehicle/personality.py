@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import ClassVar, Literal, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -251,7 +251,7 @@ class Px4Personality(Personality):
     )
 
     def custom_mode(self, mode: object) -> int:
-        main, sub = mode  # type: ignore[misc]
+        main, sub = cast(tuple[int, int], mode)
         return (int(main) << 16) | (int(sub) << 24)
 
     def mode_from_custom(self, custom_mode: int) -> object | None:
@@ -271,7 +271,7 @@ class Px4Personality(Personality):
         return self._lookup(int(p2), int(p3))
 
     def base_mode(self, mode: object, armed: bool) -> int:
-        main, _sub = mode  # type: ignore[misc]
+        main, _sub = cast(tuple[int, int], mode)
         flags = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if main in (self.MANUAL, self.ACRO, self.STABILIZED, self.ALTCTL, self.POSCTL):
             flags |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
@@ -286,7 +286,7 @@ class Px4Personality(Personality):
         return flags
 
     def mode_allowed_without_rc(self, mode: object) -> bool:
-        main, _sub = mode  # type: ignore[misc]
+        main, _sub = cast(tuple[int, int], mode)
         return main in (self.AUTO, self.OFFBOARD)
 
     def cruise_speed_m_s(self, p: dict[str, float]) -> float:

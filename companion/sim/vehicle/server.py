@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -190,25 +191,25 @@ class SimulatorServer:
             u = ep.url
             if u.kind == "udpin":
                 transport, _ = await loop.create_datagram_endpoint(
-                    lambda ep=ep: _Udp(lambda d, a, ep=ep: self._udp_in(ep, d, a)),
+                    functools.partial(_Udp, functools.partial(self._udp_in, ep)),
                     local_addr=(u.host, u.port),
                 )
                 ep.transport = transport
                 ep.port = transport.get_extra_info("sockname")[1]
             elif u.kind == "udpout":
                 transport, _ = await loop.create_datagram_endpoint(
-                    lambda ep=ep: _Udp(lambda d, a, ep=ep: self._udp_out_rx(ep, d, a)),
+                    functools.partial(_Udp, functools.partial(self._udp_out_rx, ep)),
                     local_addr=("127.0.0.1", 0),
                 )
                 ep.transport = transport
                 ep.port = transport.get_extra_info("sockname")[1]
                 peer = (u.host, u.port)
                 ep.peers[peer] = self._new_link(
-                    f"udpout:{u.host}:{u.port}", lambda b, t=transport, p=peer: t.sendto(b, p)
+                    f"udpout:{u.host}:{u.port}", functools.partial(_sendto, transport, peer)
                 )
             else:
                 server = await asyncio.start_server(
-                    lambda r, w, ep=ep: self._tcp_client(ep, r, w), u.host, u.port
+                    functools.partial(self._tcp_client, ep), u.host, u.port
                 )
                 ep.server = server
                 ep.port = server.sockets[0].getsockname()[1]
@@ -301,8 +302,9 @@ class SimulatorServer:
             if len(ep.peers) >= self.max_udp_peers:
                 oldest = next(iter(ep.peers))
                 self.vehicle.detach(ep.peers.pop(oldest))
-            t = ep.transport
-            link = self._new_link(f"udpin:{addr[0]}:{addr[1]}", lambda b, a=addr: t.sendto(b, a))
+            link = self._new_link(
+                f"udpin:{addr[0]}:{addr[1]}", functools.partial(_sendto, ep.transport, addr)
+            )
             ep.peers[addr] = link
         self._deliver(link, data)
 
@@ -333,6 +335,10 @@ class SimulatorServer:
             writer.close()
             if task is not None:
                 self._tcp_tasks.discard(task)
+
+
+def _sendto(transport: Any, addr: Any, data: bytes) -> None:
+    transport.sendto(data, addr)
 
 
 def _safe_write(write: Callable[[bytes], None], data: bytes) -> None:

@@ -261,6 +261,8 @@ class VehicleSim:
         )
         self._mission_changed(0)
         self._cache: dict[int, Any] = {}
+        self._yaw_target: float | None = None
+        self._yaw_rate_cmd: float | None = None
 
     # ================================================================ public views
     @property
@@ -564,9 +566,9 @@ class VehicleSim:
         now = self._t
         if cmd_id == M.MAV_CMD_NAV_TAKEOFF:
             if ex.phase == "start":
-                tgt = self._item_target(item)
+                takeoff_tgt = self._item_target(item)
                 self.hold_ned = np.array([self.pos[0], self.pos[1], 0.0])
-                self._takeoff_target_down = float(tgt[2])
+                self._takeoff_target_down = float(takeoff_tgt[2])
                 ex.phase = "climb"
             if self._takeoff_target_down is None:
                 self._takeoff_target_down = float(self.pos[2])
@@ -673,8 +675,8 @@ class VehicleSim:
 
     # ================================================================ physics
     def _physics(self, dt: float) -> None:
-        self._yaw_target: float | None = None
-        self._yaw_rate_cmd: float | None = None
+        self._yaw_target = None
+        self._yaw_rate_cmd = None
         if self.armed:
             cmd = self._velocity_command()
             if self.landed:
@@ -716,8 +718,8 @@ class VehicleSim:
         self._update_attitude(dt)
 
     def _update_attitude(self, dt: float) -> None:
-        target = getattr(self, "_yaw_target", None)
-        rate_cmd = getattr(self, "_yaw_rate_cmd", None)
+        target = self._yaw_target
+        rate_cmd = self._yaw_rate_cmd
         if rate_cmd is not None:
             rate = max(-YAW_RATE_MAX, min(YAW_RATE_MAX, rate_cmd))
         elif target is not None and not self.landed:
