@@ -41,6 +41,7 @@ class ScaledClock:
             raise ValueError(f"speedup must be > 0, got {speedup!r}")
         self._speedup = float(speedup)
         self._t0_wall = time.monotonic()
+        self._t0_utc = time.time()
 
     @property
     def speedup(self) -> float:
@@ -51,6 +52,14 @@ class ScaledClock:
 
     def to_wall_s(self, dt_s: float) -> float:
         return dt_s / self._speedup
+
+    def utc_s(self) -> float:
+        """UTC epoch seconds on this clock: the start time plus elapsed simulated time.
+
+        Message time stamps (``ts``) use this, so freshness checks agree with the simulated
+        world under ``--speedup``; at speedup 1 it tracks ``time.time()``.
+        """
+        return self._t0_utc + self.now_s()
 
     async def sleep(self, dt_s: float) -> None:
         await asyncio.sleep(max(0.0, dt_s) / self._speedup)
