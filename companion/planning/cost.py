@@ -85,6 +85,10 @@ class CostFunction(Protocol):
         self, nodes_agl: FloatArray, start_agl: FloatArray, goal_agl: FloatArray
     ) -> tuple[FloatArray, Terms]: ...
 
+    def total(
+        self, nodes_agl: FloatArray, start_agl: FloatArray, goal_agl: FloatArray
+    ) -> FloatArray: ...
+
     def weights(self) -> dict[str, float]: ...
 
 
@@ -151,6 +155,11 @@ class SpsoCost:
             "turning_max_deg": p.turning_max_deg,
             "climb_max_deg": p.climb_max_deg,
         }
+
+    def total(
+        self, nodes_agl: FloatArray, start_agl: FloatArray, goal_agl: FloatArray
+    ) -> FloatArray:
+        return self.evaluate(nodes_agl, start_agl, goal_agl)[0]
 
     def evaluate(
         self, nodes_agl: FloatArray, start_agl: FloatArray, goal_agl: FloatArray
@@ -316,9 +325,22 @@ class PaperCost:
         a = sz - self.world.terrain.height_m(sx, sy)
         return a, seg // (n_pts - 1)
 
-    def evaluate(
+    def total(
         self, nodes_agl: FloatArray, start_agl: FloatArray, goal_agl: FloatArray
+    ) -> FloatArray:
+        """The total alone (``evaluate(...)[0]``), skipping work on already-infeasible paths."""
+        return self.evaluate(nodes_agl, start_agl, goal_agl, complete=False)[0]
+
+    def evaluate(
+        self,
+        nodes_agl: FloatArray,
+        start_agl: FloatArray,
+        goal_agl: FloatArray,
+        *,
+        complete: bool = True,
     ) -> tuple[FloatArray, Terms]:
+        """Total and terms. ``complete=False`` may leave F2 of infeasible paths partial (the
+        total is exact either way)."""
         prm = self.params
         pts = assemble_path(nodes_agl, start_agl, goal_agl)
         np_ = pts.shape[0]
@@ -334,22 +356,9 @@ class PaperCost:
 
         f1 = l3.sum(axis=1)
 
-        # F2: nodes + interior samples
-        an = self.altitude_cost(a_nodes)
-        a_s, pid = self._segment_samples(x, y, z)
-        asmp = self.altitude_cost(a_s)
-        bad_n = ~np.isfinite(an)
-        bad_s = ~np.isfinite(asmp)
-        viol_band = bad_n.sum(axis=1).astype(np.float64) + np.bincount(
-            pid, weights=bad_s.astype(np.float64), minlength=np_
-        )
-        viol_thr = np.zeros(np_)
-        f2 = np.where(bad_n, 0.0, an).sum(axis=1) + np.bincount(
-            pid, weights=np.where(bad_s, 0.0, asmp), minlength=np_
-        )
-
         # F3: every threat against every segment
         f3 = np.zeros(np_)
+        viol_thr = np.zeros(np_)
         thr = self.world.threats
         if len(thr):
             d = thr.segment_distance_m(x[:, :-1], y[:, :-1], x[:, 1:], y[:, 1:])  # (P, S, K)
@@ -358,6 +367,24 @@ class PaperCost:
                 hit = ~np.isfinite(b)
                 viol_thr += hit.sum(axis=1)
                 f3 += np.where(hit, 0.0, b).sum(axis=1)
+
+        # F2: nodes + interior samples (with complete=False in the strict profile, samples
+        # only for paths not already infeasible: same totals, fewer terrain lookups)
+        an = self.altitude_cost(a_nodes)
+        bad_n = ~np.isfinite(an)
+        viol_band = bad_n.sum(axis=1).astype(np.float64)
+        f2 = np.where(bad_n, 0.0, an).sum(axis=1)
+        if complete or self.penalty:
+            rows = np.arange(np_)
+        else:
+            rows = np.flatnonzero((viol_band == 0) & (viol_thr == 0))
+        if rows.size:
+            a_s, pid = self._segment_samples(x[rows], y[rows], z[rows])
+            asmp = self.altitude_cost(a_s)
+            bad_s = ~np.isfinite(asmp)
+            pid = rows[pid]
+            viol_band += np.bincount(pid, weights=bad_s.astype(np.float64), minlength=np_)
+            f2 += np.bincount(pid, weights=np.where(bad_s, 0.0, asmp), minlength=np_)
 
         # F4: turning between consecutive non-degenerate horizontal projections, climb-angle
         # changes between consecutive non-degenerate 3-D segments

@@ -104,7 +104,8 @@ class PathProblem:
         return self.cost.evaluate(self.decode(x), self.start_agl, self.goal_agl)
 
     def objective(self, x: FloatArray) -> FloatArray:
-        return self.evaluate_terms(x)[0]
+        """Costs ``(P,)`` (inf = infeasible); equals ``evaluate_terms(x)[0]``."""
+        return self.cost.total(self.decode(x), self.start_agl, self.goal_agl)
 
     def full_path_agl(self, x_1d: npt.ArrayLike) -> FloatArray:
         """``(n+2, 3)``: start, free nodes, goal; z above ground."""

@@ -120,3 +120,15 @@ def test_bad_arguments(spso_world):
         build_problem(spso_world, "reference", n_nodes=0)
     with pytest.raises(CompanionError, match="unknown cost profile"):
         build_problem(spso_world, "reference", profile="fast")
+
+
+@pytest.mark.parametrize("profile", ["paper", "paper-penalty", "spso"])
+def test_objective_equals_full_evaluation(paper_world, profile):
+    pb = build_problem(paper_world, "table2-1", init="aspso", profile=profile)
+    rng = np.random.default_rng(4)
+    x = pb.init_lo + (pb.init_hi - pb.init_lo) * rng.random((300, pb.dim))
+    feasible = np.array([[644, 716, 147], [920, 1332, 156], [1070, 1568, 153], [1896, 1995, 142]])
+    x[0] = pb.encode(feasible[None].astype(float))[0]
+    full, _ = pb.evaluate_terms(x)
+    np.testing.assert_array_equal(pb.objective(x), full)
+    assert np.isfinite(full[0])

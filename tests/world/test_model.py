@@ -193,3 +193,26 @@ def test_scenario_needs_goal_or_user(tmp_path):
     with pytest.raises(ConfigError, match="scenarios.reference: give either goal") as ei:
         load_world(p)
     _one_line(ei.value)
+
+
+# Feasible paths found by ASPSO (seed 2, 200 x 60) and rounded to whole metres: every
+# paper-4km scenario has a feasible path although its straight line is blocked.
+FEASIBLE_4KM = {
+    "table2-1": [[644, 716, 147], [920, 1332, 156], [1070, 1568, 153], [1896, 1995, 142]],
+    "table2-2": [[2491, 3131, 151], [2727, 2708, 189], [3436, 2316, 146], [3669, 1417, 144]],
+    "table2-3": [[1820, 1784, 163], [2432, 1240, 148], [2767, 1071, 162], [3226, 870, 142]],
+    "table2-4": [[2209, 0, 136], [855, 632, 150], [855, 632, 150], [482, 1255, 136]],
+    "table4-1": [[1362, 1808, 151], [1362, 1808, 151], [1983, 2142, 156], [2756, 2408, 150]],
+    "table4-2": [[500, 2500, 190], [926, 2339, 136], [926, 2339, 136], [1375, 2078, 155]],
+}
+
+
+@pytest.mark.parametrize("name", sorted(FEASIBLE_4KM))
+def test_paper_4km_scenarios_feasible(name):
+    from companion.planning.cost import make_cost
+
+    w = load_world("paper-4km")
+    sc = w.scenario(name)
+    nodes = np.array(FEASIBLE_4KM[name], float)[None]
+    total, terms = make_cost(w, "paper").evaluate(nodes, sc.start_agl, sc.goal_agl)
+    assert math.isfinite(float(total[0])) and terms["violations"][0] == 0
