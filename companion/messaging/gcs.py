@@ -6,9 +6,11 @@ section 6.3). These coroutines work on any :class:`~companion.messaging.bus.Bus`
 ``companion gcs`` command (companion/commands/gcs.py) runs them on an MQTT bus. Output goes
 through ``emit`` (one line per call) so the CLI prints and tests collect.
 
-Which status updates belong to a request: those whose ``request_id`` is the request's, plus
-those without a ``request_id`` stamped after the ack (a retained status from an earlier
-mission is never mistaken for the outcome of this one).
+A followed mission succeeds on ``done`` and fails on ``aborted``, ``error``, ``lost`` or a
+return to ``idle`` after the ack (the service's state machine goes back to idle when an
+upload or takeoff fails). Which status updates belong to a request: those whose
+``request_id`` is the request's, plus those without a ``request_id`` stamped after the ack
+(a retained status from an earlier mission is never mistaken for the outcome of this one).
 """
 
 from __future__ import annotations
@@ -211,7 +213,8 @@ async def request_mission(
                 emit(format_message(status_topic(v), msg))
                 if msg.state in TERMINAL_OK_STATES:
                     return Outcome(True, f"mission {msg.state}", ack, msg)
-                if msg.state in TERMINAL_FAIL_STATES:
+                # back to idle after the ack: the flight ended without reaching done
+                if msg.state in TERMINAL_FAIL_STATES or (msg.state == "idle" and msg.ts >= ack.ts):
                     why = msg.last_error or msg.detail or msg.state
                     return Outcome(False, f"mission ended {msg.state}: {why}", ack, msg)
         except TimeoutError:

@@ -235,6 +235,7 @@ SERVICE_STATES: tuple[str, ...] = (
     "takeoff",
     "mission",
     "avoiding",
+    "resuming",
     "hold",
     "rtl",
     "landing",

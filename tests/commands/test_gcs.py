@@ -78,7 +78,7 @@ async def fake_vehicle(
                             mission_item=min(i * 4, 8),
                             mission_items_total=8,
                             vehicle_link_ok=True,
-                            last_error="link budget violated" if state == "error" else None,
+                            last_error="link budget violated" if state != "done" else None,
                             ts=time.time(),
                             seq=i,
                         ),
@@ -164,6 +164,17 @@ async def test_request_mission_failure_state_exits_1(mqtt_broker, mqtt_vehicle_i
     out = capsys.readouterr()
     assert rc == 1
     assert "mission ended error: link budget violated" in out.err
+
+
+async def test_request_mission_back_to_idle_exits_1(mqtt_broker, mqtt_vehicle_id, capsys):
+    v = mqtt_vehicle_id
+    async with Responder(mqtt_broker, v, final="idle"):
+        rc = await run_cli(
+            "gcs", "request-mission", "--broker", url(mqtt_broker), "--vehicle", v,
+            "--goal-enu", "1,2", "--timeout", "10",
+        )  # fmt: skip
+    assert rc == 1
+    assert "mission ended idle: link budget violated" in capsys.readouterr().err
 
 
 async def test_request_mission_times_out_without_vehicle(mqtt_broker, mqtt_vehicle_id, capsys):
