@@ -59,8 +59,8 @@ class PeakParams(msgspec.Struct, forbid_unknown_fields=True):
 
 
 class TerrainParams(msgspec.Struct, forbid_unknown_fields=True):
-    source: str
-    cell_m: Pos = 1.0
+    source: str  # .npy or GeoTIFF; relative to the TOML's folder, else companion/data
+    cell_m: Pos | None = None  # None: the GeoTIFF pixel scale (1.0 for .npy)
     origin_x_m: float = 0.0
     origin_y_m: float = 0.0
     flip_rows: bool = False

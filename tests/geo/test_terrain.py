@@ -121,14 +121,12 @@ def test_window_and_from_file(tmp_path):
 
 def test_geotiff_reader(tmp_path):
     tifffile = pytest.importorskip("tifffile")
-    src = packaged_data("ChrismasTerrain_H.npy")
-    del src
     p = tmp_path / "t.tif"
     arr = np.arange(12, dtype=np.float32).reshape(3, 4)
     tifffile.imwrite(p, arr)
-    g, meta = load_grid(p)
+    g, _ = load_grid(p)
     np.testing.assert_array_equal(g, arr)
-    assert Terrain.from_file(p).cell_m == 1.0
+    assert Terrain.from_file(p).cell_m == 1.0  # no ModelPixelScale tag
 
 
 def test_bad_grids(tmp_path):
@@ -144,3 +142,18 @@ def test_bad_grids(tmp_path):
         load_grid(q)
     with pytest.raises(ConfigError, match="cell_m"):
         Terrain(grid=np.zeros((3, 3), np.float32), cell_m=0.0)
+
+
+SHARED_TIF = "/work/shared/data/ChrismasTerrain.tif"
+
+
+def test_shared_geotiff_matches_packaged_npy():
+    import os
+
+    pytest.importorskip("tifffile")
+    if not os.path.exists(SHARED_TIF):
+        pytest.skip("shared GeoTIFF not available")
+    g, meta = load_grid(SHARED_TIF)
+    np.testing.assert_array_equal(g, H32)
+    assert meta["pixel_scale"][:2] == (5.0, 5.0)
+    assert Terrain.from_file(SHARED_TIF).cell_m == 5.0
