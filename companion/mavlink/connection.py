@@ -680,20 +680,23 @@ class MavLink:
                     cb()
 
     async def _watch_heartbeat(self) -> None:
-        period = min(0.1, self.config.heartbeat_timeout_s / 10)
+        """Fire the loss event at (last heartbeat + timeout), not at a coarse polling tick."""
+        timeout = self.config.heartbeat_timeout_s
         while True:
-            await self.clock.sleep(period)
             if self.last_heartbeat_s is None or not self.heartbeat_ok.is_set():
+                await self.clock.sleep(0.1)
                 continue
-            if self.clock.now_s() - self.last_heartbeat_s > self.config.heartbeat_timeout_s:
-                self.heartbeat_ok.clear()
-                self.heartbeat_lost.set()
-                self.stats.heartbeat_losses += 1
-                log.warning(
-                    "autopilot heartbeat lost (none for %.1f s)", self.config.heartbeat_timeout_s
-                )
-                for cb in list(self._cb.lost):
-                    cb()
+            now = self.clock.now_s()
+            deadline = self.last_heartbeat_s + timeout
+            if now <= deadline:
+                await self.clock.sleep(min(deadline - now + 1e-3, 0.5))
+                continue
+            self.heartbeat_ok.clear()
+            self.heartbeat_lost.set()
+            self.stats.heartbeat_losses += 1
+            log.warning("autopilot heartbeat lost (none for %.1f s)", timeout)
+            for cb in list(self._cb.lost):
+                cb()
 
     def on_heartbeat_lost(self, callback: Callable[[], None]) -> None:
         """Call ``callback()`` when no autopilot HEARTBEAT arrived within the timeout."""

@@ -16,9 +16,14 @@ Deviations / choices:
   as ArduPilot and PX4 both accept), unless ``reply_plain_to_plain_request`` is set.
 * The retry counter counts consecutive timeouts *without progress*; any newly requested
   (upload) or received (download) item resets it, so the bound is per item.
-* ``MISSION_ACK(INVALID_SEQUENCE)`` during an upload is not final (ArduPilot NACKs a resent
-  item and continues); if no request follows within the item timeout the upload restarts with
-  ``MISSION_COUNT``. Every other error ACK is final.
+* ``MISSION_ACK(INVALID_SEQUENCE)`` during an upload is not final: ArduPilot NACKs a resent
+  item it already stored and carries on (reference 3.5: "a NACK does not abort"). Every other
+  error ACK is final.
+* Item timeout 1.5 s, not the devguide's 250 ms: the vehicle drives the upload and re-requests
+  on its own (PX4 every 250 ms for 5 s, ArduPilot every 1 s for 8 s); our resend is a backup.
+  With 250 ms x 5 retries we gave up after 1.5 s of silence, before ArduPilot had re-requested
+  twice, and 50-item uploads at 30 % loss failed often (docs/mavlink.md has the figures).
+  With 1.5 s x 5 we keep listening (9 s) longer than either firmware's own cancel window.
 * Downloads request with ``MISSION_REQUEST_INT``, and accept a float ``MISSION_ITEM`` reply too.
 """
 
@@ -162,7 +167,7 @@ class MissionTimeouts:
     """Protocol timing (seconds of the driving clock) and the retry bound."""
 
     default_s: float = 1.5
-    item_s: float = 0.25
+    item_s: float = 1.5
     max_retries: int = 5
 
 
@@ -235,7 +240,6 @@ class MissionUpload(_Base):
     last_sent: int | None = None
     requests_int: int = 0
     requests_plain: int = 0
-    restart_pending: bool = False
     nacks_sequence: int = 0
 
     def __post_init__(self) -> None:
@@ -267,7 +271,6 @@ class MissionUpload(_Base):
                 self.requests_int += 1
             else:
                 self.requests_plain += 1
-            self.restart_pending = False
             if seq > self.highest_requested:
                 self.highest_requested = seq
                 self.retries = 0
@@ -285,10 +288,8 @@ class MissionUpload(_Base):
                     self.ignored += 1  # stale ACK of an earlier transfer
                 return []
             if msg.type == M.MAV_MISSION_INVALID_SEQUENCE:
-                # ArduPilot NACKs an unexpected (e.g. resent) item and carries on; PX4 ends the
-                # upload. Not final: if no request follows, the timeout restarts the upload.
+                # ArduPilot NACKs an unexpected (e.g. our resent) item and carries on: not final.
                 self.nacks_sequence += 1
-                self.restart_pending = True
                 return []
             where = (
                 f" after item {self.last_sent} of {len(self.items)}"
@@ -304,12 +305,11 @@ class MissionUpload(_Base):
             if self.last_sent is None
             else f"the request after item {self.last_sent}"
         )
+        if self.nacks_sequence:
+            waiting += f"; {self.nacks_sequence} INVALID_SEQUENCE NACKs seen"
         if not self._timeout(now_s, waiting):
             return [self._ack(M.MAV_MISSION_OPERATION_CANCELLED)]
-        if self.last_sent is None or self.restart_pending:
-            self.restart_pending = False
-            self.last_sent = None
-            self.highest_requested = -1
+        if self.last_sent is None:
             self.deadline_s = now_s + self.timeouts.default_s
             return [self._count()]
         self.deadline_s = now_s + self.timeouts.item_s

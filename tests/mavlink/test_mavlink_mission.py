@@ -313,16 +313,3 @@ def test_invalid_sequence_nack_is_not_final_ardupilot_continues() -> None:
     assert sm.on_message(req(2, plain=True), 0.25)[0].seq == 2
     sm.on_message(ack(0), 0.3)
     assert sm.done and sm.error is None and sm.nacks_sequence == 1
-
-
-def test_invalid_sequence_then_silence_restarts_upload_px4_style() -> None:
-    sm = up(3)
-    sm.start(0.0)
-    sm.on_message(req(0), 0.0)
-    sm.on_message(ack(M.MAV_MISSION_INVALID_SEQUENCE), 0.1)  # PX4 aborted the transfer
-    (restart,) = sm.tick(0.5)
-    assert restart.get_type() == "MISSION_COUNT" and restart.count == 3
-    for s in range(3):
-        sm.on_message(req(s), 0.6)
-    sm.on_message(ack(0), 0.7)
-    assert sm.done and sm.error is None
