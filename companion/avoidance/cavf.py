@@ -77,10 +77,10 @@ def rotate_towards_normal(
 ) -> FloatArray:
     """Rotate ``vec`` by ``alpha = beta * theta / 2`` (theta = angle(a_hat, n_hat)) in the sense
     that turns ``a_hat`` toward ``n_hat`` (Rodrigues; reference/cavf.md 2.3 and 3.3)."""
-    cos_t = np.clip(np.einsum("...i,...i->...", a_hat, n_hat), -1.0, 1.0)
-    theta = np.arccos(cos_t)
+    cos_t = np.einsum("...i,...i->...", a_hat, n_hat)
     k = np.cross(a_hat, n_hat)
     kn = np.sqrt(np.einsum("...i,...i->...", k, k))
+    theta = np.arctan2(kn, cos_t)
     degenerate = kn < eps
     if np.any(degenerate):
         ez = np.array([0.0, 0.0, 1.0])

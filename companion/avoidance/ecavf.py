@@ -27,8 +27,9 @@ lists; every ECAVF feature is a switch of :class:`~companion.avoidance.params.Fi
    average of the last M field outputs (initialised with the current velocity); see
    :class:`FieldController`.
 4. **Speed law** eq. (50): outside every band ``v_max * unit(P_e - P)`` when ``|P_e - P| > D_od``
-   and ``P_e - P`` inside ``D_od``. With p = 0, a v_max cap and ``D_od = v_max * 1 s`` this equals
-   the CAVF goal field; it differs only for other ``D_od``.
+   and ``P_e - P`` inside ``D_od`` (still capped at v_max if ``D_od > v_max * 1 s``). With
+   p = 0, a v_max cap and ``D_od = v_max * 1 s`` this equals the CAVF goal field; it differs
+   only for other ``D_od``.
 
 Speed cap (reference/cavf.md 3.6): ``v_d = sigma * h_static + m`` with
 ``sigma = min(1, max(0, v_max - |m|) / |h_static|)``, ``h_static = sum_j w_j R_j[gamma_j L n_j +
@@ -41,8 +42,8 @@ Project improvements (``ecavf-plus`` row; off in the paper's rows):
   with ``c_i = max(0, -(V - V_b,i) . n_i)`` the closing speed; lambda and b scale with rho_i
   (reference 2.9). A fast head-on mover enters the band seconds earlier, which the 10 m/s^2
   acceleration limit needs.
-* ``braking_inflation`` (reference 2.8, also in the CAVF row): ``rho1_eff = max(rho1 - c^2/(2 a_max),
-  eps)``.
+* ``braking_inflation`` (reference 2.8, also in the CAVF row):
+  ``rho1_eff = max(rho1 - c^2/(2 a_max), eps)``.
 
 Obstacles are spheres (centre, velocity, radius, optional radius rate); radii passed here must
 already include the UAV radius. Everything is vectorised over obstacles and batch rows; shapes:
@@ -55,11 +56,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.avoidance.cavf import (
-    beta,
-    gamma_x,
     inverse_distance_weights,
-    moving_boundary_term,
-    rotate_towards_normal,
 )
 from companion.avoidance.params import FieldParams, VehicleParams
 
@@ -108,6 +105,15 @@ def hybrid_weights(
     return a1 * dis_w + a2 * mot_w
 
 
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross product of (K, 3) arrays (cheaper than ``np.cross`` for small K)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
 def field_velocity(
     fp: FieldParams,
     p_m: FloatArray,
@@ -131,6 +137,10 @@ def field_velocity(
     the braking inflation, ``rho_horizon_s`` and the relative-velocity factor. With
     ``box_min_m``/``box_max_m`` the six box walls are added as planar obstacles (reference 2.6),
     their distance reduced by ``wall_offset_m`` (the UAV radius).
+
+    Implementation: the sphere geometry and the band test run on all (row, obstacle) pairs; the
+    rest of the field (gamma, beta, rotation, moving and relative-velocity terms, weights) only
+    on the pairs inside their band, gathered into flat arrays and summed back per row.
     """
     p = np.asarray(p_m, dtype=float)
     v = np.asarray(v_m_s, dtype=float)
@@ -138,126 +148,184 @@ def field_velocity(
     c = np.asarray(centres_m, dtype=float)
     vo = np.asarray(velocities_m_s, dtype=float)
     r = np.asarray(radii_m, dtype=float)
-    to_goal = goal - p
-    L = np.sqrt(_dot(to_goal, to_goal))
+    n_obs = c.shape[-2]
+    lead = np.broadcast_shapes(p.shape[:-1], v.shape[:-1], goal.shape[:-1], c.shape[:-2])
+    R = int(np.prod(lead)) if lead else 1
+    p2 = np.broadcast_to(p, lead + (3,)).reshape(R, 3)
+    v2 = np.broadcast_to(v, lead + (3,)).reshape(R, 3)
+    g2 = np.broadcast_to(goal, lead + (3,)).reshape(R, 3)
+    to_goal = g2 - p2
+    L = np.sqrt(np.einsum("ri,ri->r", to_goal, to_goal))
+    Ls = np.maximum(L, 1e-12)
     # ---- goal field outside every band (p = 0 or eq. 50), capped at v_max
     if fp.speed_law:
-        far = L > fp.d_od_m
-        scale = np.where(far, v_max_m_s / np.maximum(L, 1e-12), 1.0)
-        goal_v = to_goal * np.minimum(scale, v_max_m_s / np.maximum(L, 1e-12))[..., None]
+        scale = np.where(fp.d_od_m < L, v_max_m_s / Ls, np.minimum(1.0, v_max_m_s / Ls))
+        goal_v = to_goal * scale[:, None]
     else:
-        s = L ** (-fp.goal_exponent) if fp.goal_exponent != 0.0 else np.ones_like(L)
-        gv = to_goal * s[..., None]
-        gn = np.sqrt(_dot(gv, gv))
-        goal_v = gv * np.minimum(1.0, v_max_m_s / np.maximum(gn, 1e-12))[..., None]
-    # ---- sphere geometry (closed form), vectorised over obstacles
-    d = p[..., None, :] - c
-    dist = np.sqrt(_dot(d, d))
-    n = d / np.maximum(dist, 1e-12)[..., None]
-    rho1 = dist - r
-    lead = n.shape[:-2]
-    vo = np.broadcast_to(vo, n.shape)
-    c = np.broadcast_to(c, n.shape)
-    v_b = vo if radius_rates_m_s is None else vo + np.asarray(radius_rates_m_s)[..., None] * n
-    if mask is not None:
-        mask = np.broadcast_to(mask, rho1.shape)
+        gv = to_goal if fp.goal_exponent == 0.0 else to_goal * (Ls ** (-fp.goal_exponent))[:, None]
+        gn = np.sqrt(np.einsum("ri,ri->r", gv, gv))
+        goal_v = gv * np.minimum(1.0, v_max_m_s / np.maximum(gn, 1e-12))[:, None]
+    use_rho_i = fp.rho_horizon_s > 0.0
+    parts = []  # gathered (rows, n, rho1e, rho, centre, v_obs, v_b, d_vec, dist)
+    if n_obs:
+        c3 = np.broadcast_to(c, lead + (n_obs, 3)).reshape(R, n_obs, 3)
+        vo3 = np.broadcast_to(vo, lead + (n_obs, 3)).reshape(R, n_obs, 3)
+        r2 = np.broadcast_to(r, lead + (n_obs,)).reshape(R, n_obs)
+        d = p2[:, None, :] - c3
+        dist = np.sqrt(np.einsum("rni,rni->rn", d, d))
+        inv = 1.0 / np.maximum(dist, 1e-12)
+        rho1 = dist - r2
+        # closing speed -(V - V_b) . n, with V_b . n = V_o . n + r_dot
+        vrel_d = np.einsum("rni,rni->rn", d, v2[:, None, :] - vo3) * inv
+        if radius_rates_m_s is not None:
+            rr = np.broadcast_to(np.asarray(radius_rates_m_s, float), lead + (n_obs,))
+            vrel_d = vrel_d - rr.reshape(R, n_obs)
+        closing = np.maximum(-vrel_d, 0.0)
+        rho_all: FloatArray | None = None
+        if use_rho_i:
+            rho_all = np.minimum(fp.rho_m + fp.rho_horizon_s * closing, fp.rho_max_m)
+        if fp.braking_inflation:
+            rho1e = np.maximum(rho1 - closing * closing / (2.0 * a_max_m_s2), fp.min_distance_m)
+        else:
+            rho1e = np.maximum(rho1, fp.min_distance_m)
+        band = rho1e < (fp.rho_m if rho_all is None else rho_all)
+        if mask is not None:
+            band &= np.broadcast_to(mask, lead + (n_obs,)).reshape(R, n_obs)
+        rows, cols = np.nonzero(band)
+        if rows.size:
+            n_s = d[rows, cols] * inv[rows, cols][:, None]
+            vo_s = vo3[rows, cols]
+            vb_s = vo_s
+            if radius_rates_m_s is not None:
+                vb_s = vo_s + rr.reshape(R, n_obs)[rows, cols][:, None] * n_s
+            rho_s = np.full(rows.size, fp.rho_m) if rho_all is None else rho_all[rows, cols]
+            parts.append(
+                (
+                    rows,
+                    n_s,
+                    rho1e[rows, cols],
+                    rho_s,
+                    c3[rows, cols],
+                    vo_s,
+                    vb_s,
+                    d[rows, cols],
+                    dist[rows, cols],
+                )
+            )
     if box_min_m is not None and box_max_m is not None:
         # reference/cavf.md 2.6: the box walls as (flat) obstacles. Planes: rho1 = distance to
         # the wall minus the UAV radius, n = inward normal, centre = face centre, V_b = 0.
-        bmin = np.asarray(box_min_m, dtype=float)
-        bmax = np.asarray(box_max_m, dtype=float)
-        mid = 0.5 * (bmin + bmax)
-        pw = np.broadcast_to(p, lead + (3,))
-        rho_w = np.concatenate([pw - bmin, bmax - pw], axis=-1) - wall_offset_m
-        eye = np.eye(3)
-        n_w = np.broadcast_to(np.concatenate([eye, -eye]), lead + (6, 3))
-        cw = np.broadcast_to(mid, lead + (3,))[..., None, :] * (1.0 - np.concatenate([eye, eye]))
-        cw = cw + np.concatenate(
-            [
-                np.broadcast_to(bmin, lead + (3,))[..., None, :] * eye,
-                np.broadcast_to(bmax, lead + (3,))[..., None, :] * eye,
-            ],
-            axis=-2,
-        )
-        zw = np.zeros(lead + (6, 3))
-        n = np.concatenate([n, n_w], axis=-2)
-        rho1 = np.concatenate([rho1, rho_w], axis=-1)
-        d = np.concatenate([d, n_w * rho_w[..., None]], axis=-2)
-        dist = np.concatenate([dist, rho_w], axis=-1)
-        c = np.concatenate([c, cw], axis=-2)
-        vo = np.concatenate([vo, zw], axis=-2)
-        v_b = np.concatenate([v_b, zw], axis=-2)
-        if mask is not None:
-            mask = np.concatenate([mask, np.ones(lead + (6,), dtype=bool)], axis=-1)
-    if n.shape[-2] == 0:
-        return goal_v
-    closing = np.maximum(-_dot(v[..., None, :] - v_b, n), 0.0)
-    rho_i = fp.rho_m + fp.rho_horizon_s * closing if fp.rho_horizon_s > 0.0 else None
-    if rho_i is not None:
-        rho_i = np.minimum(rho_i, fp.rho_max_m)
-        rho_arr: FloatArray | float = rho_i
-    else:
-        rho_arr = fp.rho_m
-    if fp.braking_inflation:
-        rho1e = np.maximum(rho1 - closing * closing / (2.0 * a_max_m_s2), fp.min_distance_m)
-    else:
-        rho1e = np.maximum(rho1, fp.min_distance_m)
-    in_band = rho1e < rho_arr
-    if mask is not None:
-        in_band &= mask
-    any_band = in_band.any(axis=-1)
-    if not np.any(any_band):
-        return goal_v
-    lam = fp.lambda_over_rho * np.asarray(rho_arr)
-    bb = fp.b_over_rho2 * np.asarray(rho_arr) ** 2
-    x = gamma_x(rho1e, rho_arr)
-    y = lam * x
-    g = np.where(in_band, 0.5 + y / np.sqrt(1.0 + 4.0 * y * y), 0.0)
-    be = beta(x, bb)
-    cg = goal[..., None, :] - c
-    a_hat = cg / np.maximum(np.sqrt(_dot(cg, cg)), 1e-12)[..., None]
-    if fp.goal_exponent != 0.0:
-        sL = (L ** (-fp.goal_exponent))[..., None, None]
-    else:
-        sL = 1.0
-    bracket = (g * L[..., None])[..., None] * n + to_goal[..., None, :]
-    h_static = sL * rotate_towards_normal(bracket, a_hat, n, be)
-    m = g[..., None] * moving_boundary_term(v_b, n)
-    if fp.relative_velocity:
-        k = relative_velocity_factor(
-            v, vo, n, v_floor_m_s=fp.rv_min_uav_speed_m_s, k_max=fp.rv_k_max
-        )
-        vo1 = _dot(vo, n)
-        if fp.rv_gate == "obstacle":
-            gate = vo1 > 0.0
+        bmin = np.broadcast_to(np.asarray(box_min_m, dtype=float), lead + (3,)).reshape(R, 3)
+        bmax = np.broadcast_to(np.asarray(box_max_m, dtype=float), lead + (3,)).reshape(R, 3)
+        rho_w = np.concatenate([p2 - bmin, bmax - p2], axis=1) - wall_offset_m  # (R, 6)
+        vw = np.concatenate([v2, -v2], axis=1)  # v . n_wall (n inward)
+        closing_w = np.maximum(-vw, 0.0)
+        rho_wall: FloatArray | None = None
+        if use_rho_i:
+            rho_wall = np.minimum(fp.rho_m + fp.rho_horizon_s * closing_w, fp.rho_max_m)
+        if fp.braking_inflation:
+            rho1e_w = np.maximum(rho_w - closing_w**2 / (2.0 * a_max_m_s2), fp.min_distance_m)
         else:
-            gate = (vo1 - _dot(v[..., None, :], n)) > 0.0
-        amp = k * fp.rv_speed_m_s * (gate & in_band)
+            rho1e_w = np.maximum(rho_w, fp.min_distance_m)
+        rows_w, cols_w = np.nonzero(rho1e_w < (fp.rho_m if rho_wall is None else rho_wall))
+        if rows_w.size:
+            eye6 = np.concatenate([np.eye(3), -np.eye(3)])
+            n_w = eye6[cols_w]
+            axis = cols_w % 3
+            lower = cols_w < 3
+            cw = 0.5 * (bmin[rows_w] + bmax[rows_w])
+            cw[np.arange(rows_w.size), axis] = np.where(
+                lower, bmin[rows_w, axis], bmax[rows_w, axis]
+            )
+            z = np.zeros((rows_w.size, 3))
+            rho_ws = (
+                np.full(rows_w.size, fp.rho_m) if rho_wall is None else rho_wall[rows_w, cols_w]
+            )
+            dw = rho_w[rows_w, cols_w]
+            parts.append(
+                (rows_w, n_w, rho1e_w[rows_w, cols_w], rho_ws, cw, z, z, n_w * dw[:, None], dw)
+            )
+    if not parts:
+        return goal_v.reshape(lead + (3,))
+    if len(parts) == 1:
+        rows, n_s, r1, rho_s, c_s, vo_s, vb_s, d_s, dist_s = parts[0]
+    else:
+        rows, n_s, r1, rho_s, c_s, vo_s, vb_s, d_s, dist_s = (
+            np.concatenate(z_) for z_ in zip(*parts, strict=True)
+        )
+    # ---- per (row, obstacle) terms inside the band
+    lam = fp.lambda_over_rho * rho_s
+    x = (2.0 * r1 - rho_s) / (r1 * (r1 - rho_s))  # eq. 39, rho2 = rho1 - rho < 0
+    y = lam * x
+    g = 0.5 + y / np.sqrt(1.0 + 4.0 * y * y)  # eq. 38
+    be = np.exp(-np.minimum(fp.b_over_rho2 * rho_s * rho_s * x * x, 700.0))
+    tg = to_goal[rows]
+    Lr = L[rows]
+    cg = g2[rows] - c_s
+    a_hat = cg / np.maximum(np.sqrt(np.einsum("ki,ki->k", cg, cg)), 1e-12)[:, None]
+    bracket = (g * Lr)[:, None] * n_s + tg
+    # rotation R by beta*theta/2 turning a_hat toward n (Rodrigues, tie-break e_z / e_y)
+    k = _cross(a_hat, n_s)
+    kn = np.sqrt(np.einsum("ki,ki->k", k, k))
+    cos_t = np.einsum("ki,ki->k", a_hat, n_s)
+    theta = np.arctan2(kn, cos_t)
+    deg = kn < 1e-9
+    if np.any(deg):
+        ez = np.array([0.0, 0.0, 1.0])
+        kz = ez - a_hat[:, 2:3] * a_hat
+        kzn = np.sqrt(np.einsum("ki,ki->k", kz, kz))
+        ey = np.array([0.0, 1.0, 0.0])
+        ky = ey - a_hat[:, 1:2] * a_hat
+        use_y = kzn < 1e-9
+        kt = np.where(use_y[:, None], ky, kz)
+        k = np.where(deg[:, None], kt, k)
+        kn = np.where(deg, np.sqrt(np.einsum("ki,ki->k", kt, kt)), kn)
+    k = k / np.where(kn > 0.0, kn, 1.0)[:, None]
+    alpha = 0.5 * be * theta
+    ca = np.cos(alpha)
+    sa = np.sin(alpha)
+    kv = np.einsum("ki,ki->k", k, bracket)
+    h_static = (
+        bracket * ca[:, None] + _cross(k, bracket) * sa[:, None] + k * (kv * (1.0 - ca))[:, None]
+    )
+    if fp.goal_exponent != 0.0:
+        h_static = h_static * (Lr ** (-fp.goal_exponent))[:, None]
+    vbn = np.einsum("ki,ki->k", vb_s, n_s)
+    m = g[:, None] * (vb_s - np.minimum(vbn, 0.0)[:, None] * n_s)
+    vr_rows = v2[rows]
+    if fp.relative_velocity:
+        vu1 = np.einsum("ki,ki->k", vr_rows, n_s)
+        vo1 = np.einsum("ki,ki->k", vo_s, n_s)
+        kf = np.minimum(
+            np.abs(vu1 - vo1) / np.maximum(np.abs(vu1), fp.rv_min_uav_speed_m_s), fp.rv_k_max
+        )
+        gate = vo1 > 0.0 if fp.rv_gate == "obstacle" else (vo1 - vu1) > 0.0
+        amp = kf * fp.rv_speed_m_s * gate
         if fp.rv_gamma_scaled:
             amp = amp * g
-        m = m + amp[..., None] * n
+        m = m + amp[:, None] * n_s
+    # ---- weights over the influencing set (eqs. 42 / 45-48), normalised per row
+    inv_d = 1.0 / np.maximum(r1, 1e-12)
+    w = inv_d / np.bincount(rows, weights=inv_d, minlength=R)[rows]
     if fp.hybrid_weights:
-        spd = np.sqrt(_dot(vo, vo))
-        cos_t = _dot(vo, d) / np.maximum(spd * dist, 1e-12)
-        cos_t = np.where(spd > 1e-9, cos_t, fp.cos_floor)
-        w = hybrid_weights(
-            rho1e,
-            in_band,
-            cos_t,
-            a1=fp.a1,
-            a2=fp.a2,
-            cos_floor=fp.cos_floor,
-            motion=fp.motion_weights,
-        )
-    else:
-        w = inverse_distance_weights(rho1e, in_band)
-    hs = np.einsum("...j,...ji->...i", w, h_static)
-    mt = np.einsum("...j,...ji->...i", w, m)
-    hs_n = np.sqrt(_dot(hs, hs))
-    mt_n = np.sqrt(_dot(mt, mt))
+        spd = np.sqrt(np.einsum("ki,ki->k", vo_s, vo_s))
+        cth = np.einsum("ki,ki->k", vo_s, d_s) / np.maximum(spd * dist_s, 1e-12)
+        cth = np.maximum(np.where(spd > 1e-9, cth, fp.cos_floor), fp.cos_floor)
+        raw = 1.0 / cth if fp.motion_weights == "printed" else cth
+        mw = raw / np.bincount(rows, weights=raw, minlength=R)[rows]
+        w = fp.a1 * w + fp.a2 * mw
+    hs = np.empty((R, 3))
+    mt = np.empty((R, 3))
+    for i in range(3):
+        hs[:, i] = np.bincount(rows, weights=w * h_static[:, i], minlength=R)
+        mt[:, i] = np.bincount(rows, weights=w * m[:, i], minlength=R)
+    hs_n = np.sqrt(np.einsum("ri,ri->r", hs, hs))
+    mt_n = np.sqrt(np.einsum("ri,ri->r", mt, mt))
     sigma = np.minimum(1.0, np.maximum(0.0, v_max_m_s - mt_n) / np.maximum(hs_n, 1e-12))
-    v_band = sigma[..., None] * hs + mt
-    return np.where(any_band[..., None], v_band, goal_v)
+    any_band = np.zeros(R, dtype=bool)
+    any_band[rows] = True
+    out = np.where(any_band[:, None], sigma[:, None] * hs + mt, goal_v)
+    return out.reshape(lead + (3,))
 
 
 class FieldController:

@@ -6,7 +6,8 @@ with time-varying semi-axes a(t), b(t), c(t)) and reference/cavf.md section 2.1:
 * **Sphere** (the Table 5 / Table 6 case): closed form. ``n = (P - c)/|P - c|``,
   ``P^c = c + R n``, ``rho1 = |P - c| - R`` (negative inside).
 * **Ellipsoid** (axis-aligned or rotated by a body-to-world matrix): the closest point solves the
-  Lagrange (orthogonality) conditions ``q - x = t * grad g(x)/2`` with ``g(x) = sum x_i^2/a_i^2 - 1``
+  Lagrange (orthogonality) conditions ``q - x = t * grad g(x)/2`` with
+  ``g(x) = sum x_i^2/a_i^2 - 1``
   in the body frame, i.e. ``x_i = a_i^2 q_i / (a_i^2 + t)``. We solve the scalar secular equation
   ``F(t) = sum (a_i q_i / (a_i^2 + t))^2 - 1 = 0`` by Newton's method with a bisection safeguard
   (F is convex and decreasing on t > -min a_i^2, so the bracketed Newton converges monotonically).
@@ -153,7 +154,21 @@ def ellipsoid_boundary(
         if np.all(done):
             break
     x = a2 * qa / (a2 + t[..., None])
-    # Points on the surface or inside with q_i = 0 on the longest axis: project onto surface.
+    # Interior points on the medial set (q = 0 along the shortest axis k): F has no root, the
+    # solution is t = -a_k^2 with x_k = a_k sqrt(1 - sum_{i != k} (x_i / a_i)^2) (Eberly).
+    k = np.argmin(a2, axis=-1)
+    onehot = np.arange(3) == k[..., None]
+    qk = np.sum(np.where(onehot, qa, 0.0), axis=-1)
+    amin = np.sqrt(amin2)
+    medial = ~outside & (qk <= 1e-12 * np.maximum(amin, 1.0))
+    if np.any(medial):
+        den = a2 - amin2[..., None]
+        xm = np.where(onehot, 0.0, a2 * qa / np.where(np.abs(den) > 1e-300, den, np.inf))
+        rest = np.sum((xm / ax) ** 2, axis=-1)
+        ok = rest <= 1.0
+        xk = amin * np.sqrt(np.maximum(1.0 - rest, 0.0))
+        xm = np.where(onehot, xk[..., None], xm)
+        x = np.where((medial & ok)[..., None], xm, x)
     gval = np.sum((x / ax) ** 2, axis=-1)
     x = x / np.sqrt(np.where(gval > 0.0, gval, 1.0))[..., None]
     x = x * sgn

@@ -12,7 +12,7 @@ from typing import Literal
 
 import msgspec
 
-from companion.config import load_toml, convert_struct, packaged_params
+from companion.config import convert_struct, load_toml, packaged_params
 from companion.sim.scenarios import ScenarioParams
 
 __all__ = [

@@ -48,6 +48,7 @@ class RunResult(msgspec.Struct, kw_only=True):
     peak_accel_m_s2: float
     mean_accel_m_s2: float
     steps: int
+    collided_obstacle: int = -1
     trace_t_s: list[float] = msgspec.field(default_factory=list)
     trace_p_m: list[list[float]] = msgspec.field(default_factory=list)
     trace_v_m_s: list[list[float]] = msgspec.field(default_factory=list)
@@ -60,7 +61,7 @@ def zoh_step(
     p_new = p + v * dt + 0.5 * dt * dt * u
     v_new = v + u * dt
     sp = np.sqrt(np.einsum("...i,...i->...", v_new, v_new))
-    v_new = v_new * np.minimum(1.0, v_max / np.maximum(sp, 1e-300))[..., None]
+    v_new = v_new * np.minimum(1.0, v_max / np.maximum(sp, 1e-12))[..., None]
     return p_new, v_new
 
 
@@ -116,6 +117,7 @@ def simulate_batch(
     sum_u = np.zeros(B)
     steps = np.zeros(B, dtype=np.int64)
     oob = np.zeros(B, dtype=bool)
+    hit = np.full(B, -1, dtype=np.int64)
     step_times: list[float] = []
     traces: dict[int, tuple[list[float], list[list[float]], list[list[float]]]] = {}
     if record_every:
@@ -148,9 +150,12 @@ def simulate_batch(
         bad = ~np.all(np.isfinite(P1), axis=1) | ~np.all(np.isfinite(V1), axis=1)
         coll = (mclr <= 0.0) & ~bad
         succ = (np.linalg.norm(P1 - g, axis=1) <= rgs) & ~coll & ~bad
-        out = np.any((P1 < lo) | (P1 > hi), axis=1) & ~ob
+        out = np.any((lo > P1) | (hi < P1), axis=1) & ~ob
         tout = t1 >= tm - 1e-9
         # first events: outcome (box enforced) and outcome ignoring bounds
+        for jj in np.nonzero(coll)[0].tolist():
+            if hit[rows[jj]] < 0:
+                hit[rows[jj]] = int(np.argmin(clr[jj]))
         for mask_ev, name in ((bad, "numerical"), (coll, "collision"), (succ, "success")):
             for r_ in rows[mask_ev]:
                 if outcome_nb[r_] == "":
@@ -168,9 +173,9 @@ def simulate_batch(
             if outcome[r_] == "":
                 outcome[r_] = "timeout"
         if record_every and (k % record_every == 0 or np.any(done)):
-            for j, r_ in enumerate(rows):
+            for j, row in enumerate(rows.tolist()):
                 if k % record_every == 0 or done[j]:
-                    tr = traces[int(r_)]
+                    tr = traces[row]
                     tr[0].append(t1)
                     tr[1].append(P1[j].tolist())
                     tr[2].append(V1[j].tolist())
@@ -197,6 +202,7 @@ def simulate_batch(
                 peak_accel_m_s2=float(peak_u[b]),
                 mean_accel_m_s2=float(sum_u[b] / max(int(steps[b]), 1)),
                 steps=int(steps[b]),
+                collided_obstacle=int(hit[b]),
                 trace_t_s=tr[0],
                 trace_p_m=tr[1],
                 trace_v_m_s=tr[2],
