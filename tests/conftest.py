@@ -4,6 +4,7 @@
   (``COMPANION_TEST_MQTT_PORT``), else of a private mosquitto started on a free port.
 * ``mosquitto`` (function): a dedicated :class:`Mosquitto` instance the test may ``stop()``,
   ``start()`` or ``restart()`` on the same port (broker-restart fault tests).
+* ``make_mosquitto``: factory for brokers with extra settings (TLS, passwords).
 * ``mqtt_vehicle_id``: a vehicle id unique to the test, so topics never collide on a shared
   broker (retained messages outlive tests).
 
@@ -20,7 +21,7 @@ import subprocess
 import tempfile
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -64,7 +65,15 @@ def _port_open(port: int) -> bool:
 class Mosquitto:
     """A private mosquitto on 127.0.0.1:``port`` (persistence optional, for restart tests)."""
 
-    def __init__(self, binary: str, workdir: Path, *, persistence: bool = False) -> None:
+    def __init__(
+        self,
+        binary: str,
+        workdir: Path,
+        *,
+        persistence: bool = False,
+        allow_anonymous: bool = True,
+        extra_conf: Sequence[str] = (),
+    ) -> None:
         self.binary = binary
         self.host = MQTT_HOST
         self.port = free_port()
@@ -72,11 +81,15 @@ class Mosquitto:
         self.persistence = persistence
         self.proc: subprocess.Popen[bytes] | None = None
         self.conf = workdir / "mosquitto.conf"
-        lines = [f"listener {self.port} {MQTT_HOST}", "allow_anonymous true"]
+        lines = [
+            f"listener {self.port} {MQTT_HOST}",
+            f"allow_anonymous {'true' if allow_anonymous else 'false'}",
+            *extra_conf,
+        ]
+        if os.geteuid() == 0:  # else mosquitto drops to user "mosquitto": no access to workdir
+            lines.append("user root")
         if persistence:
             lines += ["persistence true", f"persistence_location {workdir}/"]
-            if os.geteuid() == 0:  # else mosquitto drops to user "mosquitto" and cannot save
-                lines.append("user root")
         else:
             lines.append("persistence false")
         self.conf.write_text("\n".join(lines) + "\n")
@@ -154,6 +167,31 @@ def mosquitto(tmp_path: Path) -> Iterator[Mosquitto]:
         yield broker
     finally:
         broker.stop()
+
+
+@pytest.fixture
+def make_mosquitto(tmp_path: Path) -> Iterator[Callable[..., Mosquitto]]:
+    """Factory for started brokers with custom settings (``Mosquitto`` keyword arguments, e.g.
+    ``extra_conf=["password_file /x"], allow_anonymous=False``); all stopped afterwards."""
+    binary = _mosquitto_binary()
+    if binary is None:
+        _no_broker("mosquitto not installed (apt-get install mosquitto)")
+        return
+    started: list[Mosquitto] = []
+
+    def make(**kwargs: object) -> Mosquitto:
+        workdir = tmp_path / f"broker{len(started)}"
+        workdir.mkdir()
+        broker = Mosquitto(binary, workdir, **kwargs)  # type: ignore[arg-type]
+        started.append(broker)
+        broker.start()
+        return broker
+
+    try:
+        yield make
+    finally:
+        for broker in started:
+            broker.stop()
 
 
 @pytest.fixture

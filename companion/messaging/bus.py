@@ -406,7 +406,12 @@ class InProcessBus:
         retain: bool | None = None,
     ) -> None:
         qos, retain = _resolve_qos_retain(topic, message, qos, retain, self._qos_table)
-        await self.publish_raw(topic, encode_message(message), qos=qos, retain=retain)
+        payload = encode_message(message)
+        if len(payload) > self.validator.params.max_bytes:
+            raise ValueError(
+                f"{len(payload)}-byte message exceeds max_bytes {self.validator.params.max_bytes}"
+            )
+        await self.publish_raw(topic, payload, qos=qos, retain=retain)
 
     async def publish_raw(
         self, topic: str, payload: bytes, *, qos: int = 0, retain: bool = False

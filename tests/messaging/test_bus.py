@@ -202,6 +202,9 @@ async def test_publish_refuses_invalid_messages():
             await bus.publish("fleet/+/status", status())
         with pytest.raises(ValueError):
             await bus.publish(status_topic("uav1"), status(), qos=3)
+    small = InProcessBus(validation=ValidationParams(max_bytes=100))
+    with pytest.raises(ValueError, match="max_bytes"):
+        await send(small, status())
 
 
 async def test_close_ends_iteration():

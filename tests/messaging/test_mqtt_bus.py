@@ -256,3 +256,90 @@ def test_params_from_url_and_toml(tmp_path):
     f.write_text('[mqtt]\ncert_path = "c.pem"\n')
     with pytest.raises(ConfigError, match="cert_path"):
         load_mqtt_params(f)
+
+
+# -- authentication and TLS ---------------------------------------------------------------
+
+
+def _run(*cmd: str, cwd: Path) -> None:
+    subprocess.run(cmd, cwd=cwd, check=True, capture_output=True)
+
+
+@pytest.fixture
+def tls_files(tmp_path):
+    """A throw-away CA, a server certificate for 127.0.0.1 and a client certificate."""
+    import shutil
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl not installed")
+    d = tmp_path / "pki"
+    d.mkdir()
+    ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
+    _run("openssl", "req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", "2",
+         "-subj", "/CN=companion test CA", cwd=d)  # fmt: skip
+    (d / "san.ext").write_text("subjectAltName=IP:127.0.0.1\n")
+    for name, cn in (("server", "127.0.0.1"), ("client", "uav1")):
+        _run("openssl", "req", *ec, "-keyout", f"{name}.key", "-out", f"{name}.csr",
+             "-subj", f"/CN={cn}", cwd=d)  # fmt: skip
+        extra = ("-extfile", "san.ext") if name == "server" else ()
+        sign = ("-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-days", "2")
+        _run("openssl", "x509", "-req", "-in", f"{name}.csr", *sign, "-out", f"{name}.pem",
+             *extra, cwd=d)  # fmt: skip
+    return d
+
+
+async def _round_trip(p: MqttParams, v: str) -> None:
+    async with MqttBus(p, vehicle_id=v) as bus:
+        assert await bus.wait_connected(5), bus.last_error
+        async with bus.subscribe(status_topic(v)) as sub:
+            await send(bus, status(v, "idle"))
+            _, msg = await sub.next_message(5)
+            assert isinstance(msg, Status) and msg.state == "idle"
+
+
+async def test_mutual_tls(make_mosquitto, tls_files, mqtt_vehicle_id):
+    d = tls_files
+    broker = make_mosquitto(
+        extra_conf=[
+            f"cafile {d / 'ca.pem'}",
+            f"certfile {d / 'server.pem'}",
+            f"keyfile {d / 'server.key'}",
+            "require_certificate true",
+        ]
+    )
+    url = (
+        f"mqtts://127.0.0.1:{broker.port}?ca={d / 'ca.pem'}"
+        f"&cert={d / 'client.pem'}&key={d / 'client.key'}"
+    )
+    p = mqtt_params_from_url(url, MqttParams(**FAST))
+    assert p.tls and p.cert_path and p.key_path
+    await _round_trip(p, mqtt_vehicle_id)
+    # no client certificate: the broker refuses the handshake; the bus keeps retrying
+    # (TLS 1.3 reports the refusal after the handshake: the CONNACK wait times out)
+    p_nocert = mqtt_params_from_url(
+        f"mqtts://127.0.0.1:{broker.port}?ca={d / 'ca.pem'}",
+        MqttParams(**{**FAST, "connect_timeout_s": 0.3}),
+    )
+    async with MqttBus(p_nocert) as bus:
+        assert not await bus.wait_connected(1.0)
+        assert bus.connect_failures >= 1 and bus.last_error
+
+
+async def test_username_password(make_mosquitto, tmp_path, mqtt_vehicle_id):
+    import shutil
+
+    tool = shutil.which("mosquitto_passwd") or shutil.which("mosquitto_passwd", path="/usr/sbin")
+    if tool is None:
+        pytest.skip("mosquitto_passwd not installed")
+    pw = tmp_path / "passwd"
+    subprocess.run([tool, "-c", "-b", str(pw), "uav1", "s3cret:@/"], check=True)
+    broker = make_mosquitto(allow_anonymous=False, extra_conf=[f"password_file {pw}"])
+    base = MqttParams(**FAST)
+    good = mqtt_params_from_url(f"mqtt://uav1:s3cret%3A%40%2F@127.0.0.1:{broker.port}", base)
+    assert good.password == "s3cret:@/"
+    await _round_trip(good, mqtt_vehicle_id)
+    bad = mqtt_params_from_url(f"mqtt://uav1:wrong@127.0.0.1:{broker.port}", base)
+    async with MqttBus(bad) as bus:
+        assert not await bus.wait_connected(1.0)
+        assert bus.connect_failures >= 1
+        assert "authori" in (bus.last_error or "").lower()
