@@ -889,6 +889,10 @@ class VehicleSim:
         use_vel = (mask & 0b111000) == 0
         pos = np.array([msg.x, msg.y, msg.z], float) if use_pos else None
         vel = np.array([msg.vx, msg.vy, msg.vz], float) if use_vel else None
+        if pos is not None and not np.all(np.isfinite(pos)):
+            pos = None  # NaN = not set (PX4 semantics)
+        if vel is not None and not np.all(np.isfinite(vel)):
+            vel = None
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         if frame in (8, 9) and vel is not None:
             vel = np.array([c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]])
@@ -901,8 +905,8 @@ class VehicleSim:
                 )
             elif frame == 7:
                 pos = self.pos + pos
-        yaw = None if mask & 1024 else float(msg.yaw)
-        yaw_rate = None if mask & 2048 else float(msg.yaw_rate)
+        yaw = None if mask & 1024 or not math.isfinite(msg.yaw) else float(msg.yaw)
+        yaw_rate = None if mask & 2048 or not math.isfinite(msg.yaw_rate) else float(msg.yaw_rate)
         self._accept_setpoint(pos, vel, yaw, yaw_rate)
 
     def _on_setpoint_global(self, msg: Any) -> None:
@@ -955,7 +959,11 @@ class VehicleSim:
             )  # fmt: skip
             frame = None
         after: list[Any] = []
-        result = self._command(cmd, args, frame, link, after)
+        try:
+            result = self._command(cmd, tuple(float(x) for x in args), frame, link, after)
+        except (ValueError, OverflowError):  # e.g. NaN where a number is required
+            result = M.MAV_RESULT_DENIED
+            after.clear()
         link.send(M.MAVLink_command_ack_message(cmd, result, 0, 0, src_sys, src_comp))
         for m in after:
             link.send(m)
@@ -970,6 +978,10 @@ class VehicleSim:
     ) -> int:
         px4 = isinstance(self.p, Px4Personality)
         R = M
+        raw = a
+        # Clients (MAVSDK) send NaN for unused params; read those as 0 except where NaN means
+        # "use the default" (takeoff altitude, reposition position), which read ``raw``.
+        a = tuple(0.0 if math.isnan(x) else x for x in a)
         if cmd == R.MAV_CMD_COMPONENT_ARM_DISARM:
             force = int(round(a[1])) == FORCE_MAGIC
             if a[0] >= 0.5:
@@ -989,7 +1001,7 @@ class VehicleSim:
             self._disarm("command", force=force)
             return R.MAV_RESULT_ACCEPTED
         if cmd == R.MAV_CMD_NAV_TAKEOFF:
-            return self._cmd_takeoff(a, frame)
+            return self._cmd_takeoff(raw, frame)
         if cmd == R.MAV_CMD_DO_SET_MODE:
             mode = self.p.mode_from_do_set_mode(a[0], a[1], a[2])
             if mode is None:
@@ -1067,10 +1079,17 @@ class VehicleSim:
         if cmd == R.MAV_CMD_DO_REPOSITION and px4:
             if not self.armed or self.landed:
                 return R.MAV_RESULT_DENIED
-            lat, lon, alt = a[4], a[5], a[6]
+            lat, lon, alt = raw[4], raw[5], raw[6]
+            if not (math.isfinite(lat) and math.isfinite(lon)):
+                lat, lon = self._geodetic()[:2]
+                frame = None
+            if not math.isfinite(alt):
+                alt, frame_alt = self._geodetic()[2], None
+            else:
+                frame_alt = frame
             if frame is not None:
                 lat, lon = lat / 1e7, lon / 1e7
-            amsl = alt if frame in (None, 0, 5) else self.home.alt_amsl_m + alt
+            amsl = alt if frame_alt in (None, 0, 5) else self.home.alt_amsl_m + alt
             self._set_mode(self.p.hold_mode)
             n, e, d = self.home.geodetic_to_ned(lat, lon, amsl)
             self.hold_ned = np.array([float(n), float(e), min(float(d), 0.0)])

@@ -64,7 +64,10 @@ class Harness:
             self.v.step()
 
     def run_until(
-        self, pred: Callable[[], bool], timeout_s: float, step_s: float = 0.05,
+        self,
+        pred: Callable[[], bool],
+        timeout_s: float,
+        step_s: float = 0.05,
         each: Callable[[], None] | None = None,
     ) -> float:
         """Advance until ``pred()``; returns the simulated time taken (fails on timeout)."""
@@ -131,14 +134,35 @@ class Harness:
         return items
 
 
-def wp(seq: int, north_m: float, east_m: float, alt_rel_m: float, frame: int = 6,
-       command: int = 16, p1: float = 0.0, p2: float = 0.0) -> Any:
+def wp(
+    seq: int,
+    north_m: float,
+    east_m: float,
+    alt_rel_m: float,
+    frame: int = 6,
+    command: int = 16,
+    p1: float = 0.0,
+    p2: float = 0.0,
+) -> Any:
     """A MISSION_ITEM_INT at a NED offset from HOME (relative altitude by default)."""
     lat, lon, _ = HOME.ned_to_geodetic(north_m, east_m, 0.0)
     z = alt_rel_m if frame in (3, 6, 10, 11) else HOME.alt_amsl_m + alt_rel_m
     return M.MAVLink_mission_item_int_message(
-        1, 1, seq, frame, command, 0, 1, p1, p2, 0.0, NAN,
-        round(float(lat) * 1e7), round(float(lon) * 1e7), z, 0,
+        1,
+        1,
+        seq,
+        frame,
+        command,
+        0,
+        1,
+        p1,
+        p2,
+        0.0,
+        NAN,
+        round(float(lat) * 1e7),
+        round(float(lon) * 1e7),
+        z,
+        0,
     )
 
 
@@ -161,9 +185,7 @@ class UdpClient:
             def datagram_received(self, data: bytes, addr: Any) -> None:
                 client._feed(data)
 
-        self._transport, _ = await loop.create_datagram_endpoint(
-            _P, remote_addr=(host, port)
-        )
+        self._transport, _ = await loop.create_datagram_endpoint(_P, remote_addr=(host, port))
         return self
 
     async def listen_udp(self, port: int = 0, host: str = "127.0.0.1") -> int:
@@ -210,7 +232,9 @@ class UdpClient:
         self.send(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
 
     async def recv(
-        self, msg_type: str | tuple[str, ...], timeout_s: float = 5.0,
+        self,
+        msg_type: str | tuple[str, ...],
+        timeout_s: float = 5.0,
         cond: Callable[[Any], bool] | None = None,
     ) -> Any:
         types = (msg_type,) if isinstance(msg_type, str) else msg_type

@@ -29,7 +29,14 @@ def test_px4_upload_uses_request_int_and_downloads_identically() -> None:
     got = h.download()
     assert len(got) == 4
     for a, b in zip(items, got, strict=True):
-        assert (a.x, a.y, a.z, a.command, a.frame, a.param2) == (b.x, b.y, b.z, b.command, b.frame, b.param2)
+        assert (a.x, a.y, a.z, a.command, a.frame, a.param2) == (
+            b.x,
+            b.y,
+            b.z,
+            b.command,
+            b.frame,
+            b.param2,
+        )
     # MISSION_CURRENT reports the new plan.
     h.advance(1.1)
     cur = h.take("MISSION_CURRENT")[-1]
@@ -132,9 +139,7 @@ def test_ardupilot_seq0_is_home_and_rounding() -> None:
 
 def test_ardupilot_accepts_terrain_frames_and_non_atomic_upload() -> None:
     h = Harness("ardupilot")
-    items = [wp(0, 0, 0, 0, frame=0)] + [
-        wp(i + 1, 10 * i, 0, 20, frame=11) for i in range(3)
-    ]
+    items = [wp(0, 0, 0, 0, frame=0)] + [wp(i + 1, 10 * i, 0, 20, frame=11) for i in range(3)]
     assert h.upload(items) == ACCEPTED
     # Start a new upload and abandon it after one item: the stored plan is now mixed.
     new = [wp(0, 0, 0, 0, frame=0)] + [wp(i + 1, 0, 10 * i, 40, frame=6) for i in range(3)]

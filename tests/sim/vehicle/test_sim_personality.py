@@ -40,7 +40,10 @@ def test_ardupilot_mode_numbers_match_pymavlink_map() -> None:
 
 @pytest.mark.parametrize(
     ("name", "autopilot", "mode_name"),
-    [("px4", M.MAV_AUTOPILOT_PX4, "AUTO.LOITER"), ("ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA, "STABILIZE")],
+    [
+        ("px4", M.MAV_AUTOPILOT_PX4, "AUTO.LOITER"),
+        ("ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA, "STABILIZE"),
+    ],
 )
 def test_heartbeat_identity_and_armed_flag(name: str, autopilot: int, mode_name: str) -> None:
     h = Harness(name)
@@ -64,8 +67,16 @@ def test_px4_streams_default_set_ardupilot_only_heartbeat_until_requested() -> N
     px4 = Harness("px4")
     px4.advance(2.0)
     types = {m.get_type() for m in px4.out}
-    for t in ("SYS_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE",
-              "EXTENDED_SYS_STATE", "GPS_RAW_INT", "HOME_POSITION", "MISSION_CURRENT"):
+    for t in (
+        "SYS_STATUS",
+        "GLOBAL_POSITION_INT",
+        "LOCAL_POSITION_NED",
+        "ATTITUDE",
+        "EXTENDED_SYS_STATE",
+        "GPS_RAW_INT",
+        "HOME_POSITION",
+        "MISSION_CURRENT",
+    ):
         assert t in types, t
     apm = Harness("ardupilot")
     apm.advance(2.0)

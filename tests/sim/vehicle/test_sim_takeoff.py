@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 from simvehicle_harness import HOME, NAN, Harness
 
@@ -64,14 +65,14 @@ def test_ardupilot_auto_rtl_land_not_armable() -> None:
     assert not h.v.state.armed
 
 
-def test_auto_disarm_on_ground() -> None:
-    for name, delay in (("px4", 10.0), ("ardupilot", 10.0)):
-        h = Harness(name)
-        if name == "ardupilot":
-            h.set_mode_apm(4)
-        h.command(ARM, 1)
-        t = h.run_until(lambda: not h.v.state.armed, 30)
-        assert delay - 0.2 < t < delay + 0.3, (name, t)
+@pytest.mark.parametrize(("name", "delay"), [("px4", 10.0), ("ardupilot", 10.0)])
+def test_auto_disarm_on_ground(name: str, delay: float) -> None:
+    h = Harness(name)
+    if name == "ardupilot":
+        h.set_mode_apm(4)
+    h.command(ARM, 1)
+    t = h.run_until(lambda: not h.v.state.armed, 30)
+    assert delay - 0.2 < t < delay + 0.3, (name, t)
 
 
 def test_disarm_refused_in_air_unless_forced() -> None:
@@ -84,35 +85,35 @@ def test_disarm_refused_in_air_unless_forced() -> None:
     h.run_until(lambda: h.v.state.landed, 10)  # falls
 
 
-def test_rtl_and_land_then_auto_disarm() -> None:
-    for name in ("px4", "ardupilot"):
-        h = Harness(name)
-        if name == "ardupilot":
-            h.set_mode_apm(4)
-            h.command(ARM, 1)
-            h.command(TAKEOFF, 0, 0, 0, 0, 0, 0, 15.0)
-        else:
-            h.command(ARM, 1)
-            h.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, HOME.alt_amsl_m + 15.0)
-        h.run_until(lambda: h.v.state.rel_alt_m > 14.0, 40)
-        h.v.pos[0] += 40.0  # displace the vehicle 40 m north
-        h.v.hold_ned[0] += 40.0
-        assert h.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == 0
-        assert h.v.state.mode in ("AUTO.RTL", "RTL")
-        h.run_until(lambda: h.v.state.landed, 200)
-        s = h.v.state
-        assert abs(s.position_ned_m[0]) < 1.5 and abs(s.position_ned_m[1]) < 1.5
-        h.run_until(lambda: not h.v.state.armed, 5)
-        # LAND from a hover.
-        h2 = Harness(name)
-        if name == "ardupilot":
-            h2.set_mode_apm(4)
-            h2.command(ARM, 1)
-            h2.command(TAKEOFF, 0, 0, 0, 0, 0, 0, 8.0)
-        else:
-            h2.command(ARM, 1)
-            h2.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, HOME.alt_amsl_m + 8.0)
-        h2.run_until(lambda: h2.v.state.rel_alt_m > 7.5, 30)
-        assert h2.command(M.MAV_CMD_NAV_LAND) == 0
-        h2.run_until(lambda: h2.v.state.landed, 60)
-        h2.run_until(lambda: not h2.v.state.armed, 5)
+@pytest.mark.parametrize("name", ["px4", "ardupilot"])
+def test_rtl_and_land_then_auto_disarm(name: str) -> None:
+    h = Harness(name)
+    if name == "ardupilot":
+        h.set_mode_apm(4)
+        h.command(ARM, 1)
+        h.command(TAKEOFF, 0, 0, 0, 0, 0, 0, 15.0)
+    else:
+        h.command(ARM, 1)
+        h.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, HOME.alt_amsl_m + 15.0)
+    h.run_until(lambda: h.v.state.rel_alt_m > 14.0, 40)
+    h.v.pos[0] += 40.0  # displace the vehicle 40 m north
+    h.v.hold_ned[0] += 40.0
+    assert h.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == 0
+    assert h.v.state.mode in ("AUTO.RTL", "RTL")
+    h.run_until(lambda: h.v.state.landed, 200)
+    s = h.v.state
+    assert abs(s.position_ned_m[0]) < 1.5 and abs(s.position_ned_m[1]) < 1.5
+    h.run_until(lambda: not h.v.state.armed, 5)
+    # LAND from a hover.
+    h2 = Harness(name)
+    if name == "ardupilot":
+        h2.set_mode_apm(4)
+        h2.command(ARM, 1)
+        h2.command(TAKEOFF, 0, 0, 0, 0, 0, 0, 8.0)
+    else:
+        h2.command(ARM, 1)
+        h2.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, HOME.alt_amsl_m + 8.0)
+    h2.run_until(lambda: h2.v.state.rel_alt_m > 7.5, 30)
+    assert h2.command(M.MAV_CMD_NAV_LAND) == 0
+    h2.run_until(lambda: h2.v.state.landed, 60)
+    h2.run_until(lambda: not h2.v.state.armed, 5)
