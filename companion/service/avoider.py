@@ -52,7 +52,11 @@ class Avoider:
             field = msgspec.structs.replace(
                 field, rv_speed_m_s=min(field.rv_speed_m_s, section.max_speed_m_s)
             )
-        vehicle = msgspec.structs.replace(params.vehicle, v_max_m_s=section.max_speed_m_s)
+        if section.rho_m is not None:
+            field = msgspec.structs.replace(field, rho_m=section.rho_m)
+        vehicle = msgspec.structs.replace(
+            params.vehicle, v_max_m_s=section.max_speed_m_s, a_max_m_s2=section.max_accel_m_s2
+        )
         self.section = section
         self.method = section.method
         self.field = field

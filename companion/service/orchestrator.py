@@ -705,7 +705,15 @@ class CompanionService:
                 else self.mission.last_seq
             )
             episode["resume_seq"] = seq
-            await v.resume_mission(seq)
+            # keep feeding the stream while the autopilot switches back to the mission: a
+            # stalled producer would make the streamer's watchdog ask for hold mid-switch
+            feeder = asyncio.create_task(self._feed(streamer, k), name="svc-feed")
+            try:
+                await v.resume_mission(seq)
+            finally:
+                feeder.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await feeder
             await self._restore_cruise_speed()
             self.episodes.append(episode)
             self._log("avoid_end", **episode)
@@ -720,6 +728,13 @@ class CompanionService:
             episode.update(end_s=self.clock.now_s(), error=str(exc))
             self.episodes.append(episode)
             await self._failsafe(f"avoidance: {exc}")
+
+    async def _feed(self, streamer: Any, k: int) -> None:
+        period = 1.0 / self.params.avoidance.rate_hz
+        while True:
+            cmd, k, _, _ = self._avoid_step(k)
+            streamer.set_velocity_ned(*[float(x) for x in enu_to_ned(cmd)])
+            await self.clock.sleep(period)
 
     async def _restore_cruise_speed(self) -> None:
         """Re-send the mission's cruise speed after a resume: ArduCopter's AUTO re-init goes

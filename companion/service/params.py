@@ -47,7 +47,9 @@ class AvoidanceSection(msgspec.Struct, kw_only=True, forbid_unknown_fields=True)
     method: str = "ecavf"
     params_file: str | None = None
     max_speed_m_s: Pos = 10.0
-    influence_m: Pos = 40.0
+    max_accel_m_s2: Pos = 2.5
+    rho_m: Pos | None = 60.0
+    influence_m: Pos = 60.0
     horizon_s: Pos = 6.0
     clear_hold_s: NonNeg = 1.5
     rate_hz: Annotated[float, msgspec.Meta(ge=2, le=100)] = 20.0
