@@ -17,7 +17,7 @@ Accepted connection strings (:func:`parse_url`)::
 Design: the bridge uses asyncio transports (UDP datagram endpoint, TCP streams) and feeds the
 received bytes to pymavlink's MAVLink 2 parser (``pymavlink.dialects.v20.ardupilotmega``, a
 superset of common.xml, so no ``MAVLINK20`` environment switch is needed); serial ports use
-``mavutil`` in a reader thread. Decoded messages go to subscribers (bounded queues with a
+pyserial in a reader thread. Decoded messages go to subscribers (bounded queues with a
 predicate); :meth:`MavLink.recv_match` is the pymavlink-style one-shot wait. All timers read
 the injected :class:`companion.clock.Clock`, so a simulator run with ``--speedup K`` and this
 link agree on every timeout.
@@ -402,17 +402,14 @@ class _StreamTransport(_Transport):
 
 
 class _SerialTransport(_Transport):
-    """``mavutil`` serial port read in a thread; bytes handed to the loop thread-safely."""
+    """pyserial port read in a thread; bytes handed to the event loop thread-safely."""
 
     def __init__(self, ep: Endpoint, loop: asyncio.AbstractEventLoop, on_bytes: Any) -> None:
-        import os
-
-        os.environ.setdefault("MAVLINK20", "1")
-        from pymavlink import mavutil
+        import serial  # pyserial, a pymavlink dependency
 
         try:
-            self.port = mavutil.mavserial(ep.device, baud=ep.baud, autoreconnect=True)
-        except Exception as exc:  # serial.SerialException and OSError
+            self.port = serial.Serial(ep.device, ep.baud, timeout=0.1, write_timeout=1.0)
+        except (serial.SerialException, OSError, ValueError) as exc:
             raise LinkError(f"cannot open serial port {ep.device}: {exc}") from exc
         self._stop = threading.Event()
         self._loop = loop
@@ -423,12 +420,14 @@ class _SerialTransport(_Transport):
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                data = self.port.recv(256)
-            except Exception:  # port gone; mavserial reconnects on the next read
-                time.sleep(0.1)
+                # blocks until >= 1 byte or 0.1 s, then takes what is waiting
+                data = self.port.read(max(1, self.port.in_waiting))
+            except Exception:  # port unplugged: keep trying, do not spin
+                time.sleep(0.2)
                 continue
             if data:
-                self._loop.call_soon_threadsafe(self._on_bytes, bytes(data))
+                with contextlib.suppress(RuntimeError):  # loop closed during shutdown
+                    self._loop.call_soon_threadsafe(self._on_bytes, bytes(data))
 
     def write(self, data: bytes) -> None:
         try:
@@ -438,6 +437,7 @@ class _SerialTransport(_Transport):
 
     def close(self) -> None:
         self._stop.set()
+        self._thread.join(timeout=1.0)
         with contextlib.suppress(Exception):
             self.port.close()
 

@@ -65,7 +65,7 @@ class LossyUdpRelay:
         back, _ = await loop.create_datagram_endpoint(
             lambda: _Side(self._from_vehicle), local_addr=(self.host, 0)
         )
-        self._front, self._back = front, back  # type: ignore[assignment]
+        self._front, self._back = front, back
         return self.port
 
     @property

@@ -152,3 +152,32 @@ async def test_open_errors_are_link_errors(clock: ScaledClock) -> None:
     with pytest.raises(LinkError, match="no autopilot HEARTBEAT"):
         async with MavLink("udpin://127.0.0.1:0", clock=clock) as link:
             await link.wait_heartbeat(0.5)
+
+
+async def test_serial_over_pty(clock: ScaledClock) -> None:
+    """A pseudo-terminal stands in for the UART: heartbeat in, command out."""
+    import os
+
+    master, slave = os.openpty()
+    peer = M.MAVLink(None, 1, 1)
+    try:
+        link = await MavLink(f"serial://{os.ttyname(slave)}:115200", clock=clock).open()
+        try:
+            hb = peer.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, 4)
+            os.write(master, bytes(hb.pack(peer)))
+            await link.wait_heartbeat(3.0)
+            assert link.target == (1, 1)
+            link.send_command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, [1])
+            await asyncio.sleep(0.2)
+            data = os.read(master, 4096)
+            msgs = [
+                m for m in (M.MAVLink(None).parse_buffer(data) or []) if m.get_type() != "BAD_DATA"
+            ]
+            assert any(m.get_type() == "COMMAND_LONG" for m in msgs)
+        finally:
+            await link.close()
+    finally:
+        os.close(master)
+        os.close(slave)
+    with pytest.raises(LinkError, match="cannot open serial port"):
+        await MavLink("/dev/does-not-exist", clock=clock).open()
