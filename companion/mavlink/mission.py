@@ -24,6 +24,9 @@ Deviations / choices:
   With 250 ms x 5 retries we gave up after 1.5 s of silence, before ArduPilot had re-requested
   twice, and 50-item uploads at 30 % loss failed often (docs/mavlink.md has the figures).
   With 1.5 s x 5 we keep listening (9 s) longer than either firmware's own cancel window.
+* Downloads are driven by us alone (the vehicle does not re-request), so each item may be
+  retried ``download_max_retries`` (10) times after ``download_item_s`` (0.5 s): with 5
+  retries a 50-item read-back at 30 % loss each way fails about half the time (0.51^6 per item).
 * Downloads request with ``MISSION_REQUEST_INT``, and accept a float ``MISSION_ITEM`` reply too.
 """
 
@@ -169,6 +172,10 @@ class MissionTimeouts:
     default_s: float = 1.5
     item_s: float = 1.5
     max_retries: int = 5
+    #: downloads are driven by us (the vehicle never re-requests), so they get a shorter
+    #: timeout and more retries of their own
+    download_item_s: float = 0.5
+    download_max_retries: int = 10
 
 
 @dataclass(slots=True)
@@ -209,14 +216,18 @@ class _Base:
             self.target_system, self.target_component, result, self.mission_type
         )
 
+    def _max_retries(self) -> int:
+        return self.timeouts.max_retries
+
     def _timeout(self, now_s: float, what: str) -> bool:
         """Count a timeout; False (and failed) once retries are exhausted."""
         self.retries += 1
         self.total_retries += 1
-        if self.retries > self.timeouts.max_retries:
+        limit = self._max_retries()
+        if self.retries > limit:
             self._fail(
-                f"{self.name}: no answer from the vehicle after {self.timeouts.max_retries} "
-                f"retries (waiting for {what})"
+                f"{self.name}: no answer from the vehicle after {limit} retries "
+                f"(waiting for {what})"
             )
             return False
         return True
@@ -326,6 +337,9 @@ class MissionDownload(_Base):
     def __post_init__(self) -> None:
         self.name = "mission download"
 
+    def _max_retries(self) -> int:
+        return self.timeouts.download_max_retries
+
     def _request_list(self) -> Any:
         return M.MAVLink_mission_request_list_message(
             self.target_system, self.target_component, self.mission_type
@@ -353,7 +367,7 @@ class MissionDownload(_Base):
             if self.count == 0:
                 self._succeed()
                 return [self._ack(M.MAV_MISSION_ACCEPTED)]
-            self.deadline_s = now_s + self.timeouts.item_s
+            self.deadline_s = now_s + self.timeouts.download_item_s
             return [self._request(0)]
         if mtype in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             if self.count is None or msg.seq != len(self.items):
@@ -364,7 +378,7 @@ class MissionDownload(_Base):
             if len(self.items) == self.count:
                 self._succeed()
                 return [self._ack(M.MAV_MISSION_ACCEPTED)]
-            self.deadline_s = now_s + self.timeouts.item_s
+            self.deadline_s = now_s + self.timeouts.download_item_s
             return [self._request(len(self.items))]
         if mtype == "MISSION_ACK" and msg.type != M.MAV_MISSION_ACCEPTED:
             self._fail(f"mission download refused: {mission_result_text(msg.type)}")
@@ -379,7 +393,7 @@ class MissionDownload(_Base):
         seq = len(self.items)
         if not self._timeout(now_s, f"item {seq} of {self.count}"):
             return [self._ack(M.MAV_MISSION_OPERATION_CANCELLED)]
-        self.deadline_s = now_s + self.timeouts.item_s
+        self.deadline_s = now_s + self.timeouts.download_item_s
         return [self._request(seq)]
 
 

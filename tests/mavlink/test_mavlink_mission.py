@@ -233,13 +233,15 @@ def test_download_lost_messages_and_retry_exhaustion() -> None:
     (again,) = sm.tick(1.6)
     assert again.get_type() == "MISSION_REQUEST_LIST"
     sm.on_message(vmsg(M.MAVLink_mission_count_message(255, 191, 2)), 1.7)
-    (rr,) = sm.tick(2.0)
+    assert sm.tick(2.0) == []  # download item timeout is 0.5 s
+    (rr,) = sm.tick(2.21)
     assert rr.get_type() == "MISSION_REQUEST_INT" and rr.seq == 0
-    t = 2.0
+    t = 2.21
     while not sm.done:
-        t += 0.3
+        t += 0.6
         sm.tick(t)
-    assert "waiting for item 0 of 2" in str(sm.error)
+    assert "after 10 retries (waiting for item 0 of 2)" in str(sm.error)
+    assert sm.total_retries == 11 + 1
 
 
 def test_download_empty_and_refused() -> None:
