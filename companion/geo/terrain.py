@@ -106,7 +106,7 @@ def load_grid(path: str | Path) -> tuple[npt.NDArray[np.float32], dict[str, obje
     return arr, meta
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Terrain:
     """A DEM grid (metres AMSL) on a regular ENU grid, plus Peak mountains (eq. 1).
 

@@ -157,7 +157,7 @@ class WorldParams(msgspec.Struct, forbid_unknown_fields=True):
 # --------------------------------------------------------------------------- runtime objects
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scenario:
     """A planning request in a world: ``start_agl`` and ``goal_agl`` are ENU (x, y, z above the
     ground at that point). ``user_xy_m`` is the ground user (paper Tables 2/4), if any."""
@@ -170,7 +170,7 @@ class Scenario:
     description: str = ""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class World:
     """A planning environment. Map limits ``(x_min, x_max, y_min, y_max)`` are ENU metres; the
     altitude band ``[a_min_agl_m, a_max_agl_m]`` is height above the terrain."""
