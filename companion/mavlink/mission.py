@@ -252,6 +252,7 @@ class MissionUpload(_Base):
     requests_int: int = 0
     requests_plain: int = 0
     nacks_sequence: int = 0
+    ack_lost: bool = False  # set by MissionClient when the read-back proved the upload
 
     def __post_init__(self) -> None:
         self.name = "mission upload"

@@ -3,10 +3,15 @@
 Source: the protocol itself is in :mod:`companion.mavlink.mission`; verification by reading the
 mission back follows DESIGN.md section 5 and reference/autopilot-and-ecosystem.md section 3.5
 (ArduPilot rounds floats and owns seq 0).
+
+Deviation: when every item was requested but the vehicle's single final MISSION_ACK never
+arrives (retries exhausted), the upload is not declared failed at once: the mission is read
+back and, if it matches what we sent, the upload counts as done (``ack_lost`` set).
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from typing import Any
 
@@ -23,6 +28,8 @@ from companion.mavlink.mission import (
 from companion.mavlink.profiles import AutopilotProfile
 
 __all__ = ["MissionClient"]
+
+log = logging.getLogger(__name__)
 
 _MISSION_MSGS = (
     "MISSION_REQUEST",
@@ -85,8 +92,38 @@ class MissionClient:
                 if it.frame not in (2,) and not (self.profile.home_at_seq0 and it.seq == 0):
                     self.profile.check_frame(it.frame)
         sm = MissionUpload(items=list(items), **self._kw(mission_type))
-        result: MissionUpload = await self._run(sm)
+        try:
+            result: MissionUpload = await self._run(sm)
+        except LinkError:
+            if not (
+                items and sm.highest_requested == len(items) - 1 and "no answer" in str(sm.error)
+            ):
+                raise
+            # Every item was requested, only the final MISSION_ACK never arrived (the vehicle
+            # sends it once). Read the mission back: if it matches, the upload did succeed.
+            log.warning("final MISSION_ACK lost; checking the upload by reading it back")
+            try:
+                back = await self.download(mission_type)
+            except LinkError:
+                raise sm.error from None  # type: ignore[misc]
+            if self._diffs(items, back):
+                raise
+            self.last_transfer = sm
+            sm.ack_lost = True
+            return sm
         return result
+
+    def _diffs(self, items: Sequence[MissionItem], back: Sequence[MissionItem]) -> list[str]:
+        ardu = self.profile is not None and self.profile.home_at_seq0
+        return compare_missions(
+            items,
+            back,
+            skip_seq0=ardu,
+            z_tol=0.011 if ardu else 1e-3,
+            param_tol=1.0 if ardu else 1e-4,
+            nan_is_zero=ardu,
+            compare_params=not ardu,
+        )
 
     async def download(self, mission_type: int = 0) -> list[MissionItem]:
         sm = MissionDownload(**self._kw(mission_type))
@@ -102,16 +139,7 @@ class MissionClient:
         """Upload, read back and compare; raises LinkError listing the differences."""
         await self.upload(items, mission_type)
         back = await self.download(mission_type)
-        ardu = self.profile is not None and self.profile.home_at_seq0
-        diffs = compare_missions(
-            items,
-            back,
-            skip_seq0=ardu,
-            z_tol=0.011 if ardu else 1e-3,
-            param_tol=1.0 if ardu else 1e-4,
-            nan_is_zero=ardu,
-            compare_params=not ardu,
-        )
+        diffs = self._diffs(items, back)
         if diffs:
             more = f" (+{len(diffs) - 3} more)" if len(diffs) > 3 else ""
             raise LinkError(f"mission read back differs: {'; '.join(diffs[:3])}{more}")

@@ -59,6 +59,7 @@ class FakeAutopilot:
         self.send_heartbeats = True
         self.ack_overrides: dict[int, int] = {}
         self.mission_ack_override: int | None = None
+        self.drop_final_ack = False
         self.current_seq = 0
         self._task: asyncio.Task[None] | None = None
         self.rejected = 0
@@ -184,9 +185,10 @@ class FakeAutopilot:
                 if result == M.MAV_MISSION_ACCEPTED:
                     self.mission = [up["items"][i] for i in range(up["count"])]
                 self._upload = None
-                self.send(
-                    self.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), result)
-                )
+                if not self.drop_final_ack:
+                    self.send(
+                        self.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), result)
+                    )
             else:
                 self._request(expected + 1, m)
         elif t == "MISSION_REQUEST_LIST":

@@ -75,3 +75,16 @@ async def test_upload_with_loss_and_total_loss(clock: ScaledClock) -> None:
             await v.close()
     finally:
         await fa.close()
+
+
+async def test_lost_final_ack_is_resolved_by_read_back(
+    fake: FakeAutopilot, clock: ScaledClock
+) -> None:
+    v = await Vehicle.connect(f"udpout://127.0.0.1:{fake.port}", clock, timeout_s=5.0)
+    try:
+        fake.drop_final_ack = True
+        items = v.encode_path(PATH, home=HOME)
+        up = await v.missions.upload(items)
+        assert up.ack_lost and len(fake.mission) == len(items)
+    finally:
+        await v.close()
