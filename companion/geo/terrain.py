@@ -5,7 +5,9 @@ Sources:
 * Paper section 2.1, eq. (1):
   ``Peak(x, y) = sum_i h_i exp(-((x - x_ic)/x_s)^2 - ((y - y_ic)/y_s)^2)``.
   The paper builds "higher natural mountains" on top of a real DEM; we read that as
-  ``height = DEM(x, y) + Peak(x, y)`` (a sum, not a maximum).
+  ``height = DEM(x, y) + Peak(x, y)`` (a sum, not a maximum). Deviation: for speed the sum is
+  rasterised on the grid nodes once and looked up like the DEM (bilinear error at most
+  ``h cell^2 / (2 s^2)``, 6 cm in paper-4km); :meth:`Terrain.peaks_height_m` is exact.
 * ``reference/spso.md`` sections 4.1 and 10: the reference SPSO looks the DEM up by nearest
   pixel, ``H(round(y), round(x))`` with MATLAB's round-half-away-from-zero and 1-based pixel
   indices, on a float32 grid. :meth:`Terrain.height_m` reproduces that exactly when
