@@ -103,3 +103,28 @@ def test_round_trip_within_int32_rounding(path, home, ardupilot, relative) -> No
         assert abs(la - lb) <= 0.5e-7 + 1e-12
         assert abs(lo - lob) <= 0.5e-7 + 1e-12
         assert alb == pytest.approx(al, abs=1e-6)
+
+
+_wire_tx = M.MAVLink(None, 255, 191)
+_wire_rx = M.MAVLink(None, 1, 1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(path=st.lists(wp, min_size=1, max_size=10), ardupilot=st.booleans())
+def test_round_trip_through_the_wire(path, ardupilot) -> None:  # type: ignore[no-untyped-def]
+    """Encode -> MISSION_ITEM_INT bytes (float32 z) -> decode: lat/lon exact to 1e-7 rounding."""
+    from companion.mavlink.mission import MissionItem
+
+    home = HomePosition(10.0, 20.0, 100.0)
+    profile = ARDUPILOT_PROFILE if ardupilot else PX4_PROFILE
+    its = encode_mission(path, home, profile)
+    back = []
+    for it in its:
+        (msg,) = _wire_rx.parse_buffer(bytes(it.to_message(1, 1).pack(_wire_tx)))
+        back.append(MissionItem.from_message(msg))
+    assert [(b.x, b.y) for b in back] == [(i.x, i.y) for i in its]
+    for (la, lo, al), (lb, lob, alb) in zip(
+        path, decode_waypoints(back, home.alt_amsl_m), strict=True
+    ):
+        assert abs(la - lb) <= 0.5e-7 + 1e-12 and abs(lo - lob) <= 0.5e-7 + 1e-12
+        assert alb == pytest.approx(al, abs=1e-3)  # z travels as float32
