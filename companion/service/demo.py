@@ -197,6 +197,11 @@ async def run_demo(cfg: DemoConfig) -> dict[str, Any]:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
 
+    summary["service_bus"] = {
+        "reconnects": int(getattr(svc_bus, "reconnects", 0)),
+        "status_seqs": list(service.status_seqs),
+        "stats": msgspec.to_builtins(svc_bus.stats()),
+    }
     summary.update(_truth_summary(truth, service, world, sc, outcome))
     summary["wall_time_s"] = round(time.perf_counter() - t_wall0, 2)
     summary["sim_time_s"] = round(truth[-1]["t_s"] - truth[0]["t_s"], 2) if truth else 0.0
@@ -334,7 +339,8 @@ def _truth_summary(
         "outcome": outcome,
         "success": outcome == "done" and reached and (min_clear is None or min_clear > 0),
         "reached_goal": reached,
-        "landed": bool(final and final["landed"] and not final["armed"]),
+        "landed": bool(final and final["landed"]),
+        "disarmed": bool(final and not final["armed"]),
         "final_distance_to_goal_m": (
             round(float(np.hypot(final["x_m"] - goal_xy[0], final["y_m"] - goal_xy[1])), 2)
             if final

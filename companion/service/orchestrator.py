@@ -167,6 +167,7 @@ class CompanionService:
         self.min_terrain_clearance_m = math.inf
         self.setpoints_sent = 0
         self.first_setpoint_latency_s: list[float] = []
+        self.status_seqs: list[int] = []  # seq of every status published (QoS 1 audit)
 
     # ================================================================== lifecycle
     def stop(self, reason: str = "stop requested") -> None:
@@ -453,7 +454,11 @@ class CompanionService:
                 await self._ack(req, False, str(exc))
                 self._to(S.IDLE, "request rejected")
                 return
-            outcome = await self._plan(job)
+            try:
+                outcome = await self._plan(job)
+            except Exception as exc:  # the worker died or the planner raised
+                log.exception("planner raised")
+                outcome = PlanOutcome(ok=False, error=f"planner raised {type(exc).__name__}: {exc}")
             self._log(
                 "mission",
                 what="plan",
@@ -932,7 +937,10 @@ class CompanionService:
         )
 
     async def _publish_status_now(self) -> None:
-        await self.bus.publish(status_topic(self.vehicle_id), self._status())
+        status = self._status()
+        await self.bus.publish(status_topic(self.vehicle_id), status)
+        if len(self.status_seqs) < 100_000:
+            self.status_seqs.append(status.seq)
 
     async def _publish_status(self) -> None:
         period = 1.0 / self.params.telemetry.status_hz

@@ -1,0 +1,138 @@
+"""End to end: the companion service flies ASPSO missions with ECAVF avoidance on the built-in
+simulator (both personalities), over the in-process bus and over a real mosquitto broker.
+
+Every run speaks real MAVLink bytes over UDP between the service and the simulator; the
+outcome is judged from the simulator's true state (``truth.csv`` / the demo summary), not from
+what the service believes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from companion.export.flightlog import read_flight_log
+from companion.service.demo import DemoConfig, run_demo
+
+pytestmark = pytest.mark.sitl
+
+SPEEDUP = 25.0
+
+
+def _cfg(tmp_path: Path, **kw: object) -> DemoConfig:
+    base: dict[str, object] = {
+        "out_dir": tmp_path,
+        "speedup": SPEEDUP,
+        "population": 120,
+        "iterations": 30,
+        "plot": False,
+        "timeout_s": 300.0,
+        "params_file": str(Path(__file__).with_name("service_test.toml")),
+    }
+    base.update(kw)
+    return DemoConfig(**base)  # type: ignore[arg-type]
+
+
+def _check_flight(summary: dict[str, object], out: Path) -> None:
+    assert summary["outcome"] == "done", summary
+    assert summary["success"] is True
+    assert summary["reached_goal"] is True
+    assert summary["landed"] is True
+    assert summary["collision"] is False
+    assert summary["avoidance_episodes"] >= 2  # the encounters really cut the path
+    assert summary["min_obstacle_clearance_m"] > 5.0
+    assert summary["min_terrain_clearance_agl_m"] > 0.0
+    log = read_flight_log(out / "flight_log.jsonl")
+    kinds = [r["kind"] for r in log]
+    assert kinds[0] == "start" and kinds[-1] == "shutdown"
+    targets = [r["target"] for r in log if r["kind"] == "transition"]
+    for state in (
+        "planning",
+        "uploading",
+        "takeoff",
+        "mission",
+        "avoiding",
+        "resuming",
+        "landing",
+        "done",
+    ):
+        assert state in targets, (state, targets)
+    episodes = [r for r in log if r["kind"] == "avoid_end"]
+    assert episodes and all(e["resume_seq"] >= e["interrupted_seq"] for e in episodes)
+    assert (out / "mission.plan").is_file()
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+async def test_mission_with_avoidance_in_process_bus(autopilot: str, tmp_path: Path) -> None:
+    summary = await run_demo(_cfg(tmp_path, autopilot=autopilot))
+    _check_flight(summary, tmp_path)
+
+
+@pytest.mark.mqtt
+async def test_mission_requested_over_mqtt_survives_broker_restart(
+    make_mosquitto: object, tmp_path: Path
+) -> None:
+    """The ground station asks over mosquitto; the broker is restarted mid-flight; the flight
+    goes on, both clients reconnect, and every QoS 1 status the service published reaches the
+    ground station (persistent broker and sessions)."""
+    from companion.messaging.bus import status_topic
+    from companion.messaging.mqtt_bus import MqttBus, mqtt_params_from_url
+    from companion.messaging.schema import Status
+
+    broker = make_mosquitto(persistence=True)  # type: ignore[operator]
+    broker.start()
+    url = f"mqtt://{broker.host}:{broker.port}"
+    out = tmp_path / "run"
+    cfg = _cfg(out, broker=url)
+    received: set[int] = set()
+    states: list[str] = []
+
+    async def ground_station() -> None:
+        params = msgspec_replace(
+            mqtt_params_from_url(url), client_id="gcs-watch", clean_session=False
+        )
+        async with MqttBus(params) as gcs:
+            await gcs.wait_connected(10.0)
+            async with gcs.subscribe(status_topic("uav1"), qos=1) as sub:
+                async for _t, msg in sub:
+                    if isinstance(msg, Status):
+                        received.add(msg.seq)
+                        states.append(msg.state)
+
+    watcher = asyncio.create_task(ground_station())
+    await asyncio.sleep(1.0)
+    demo = asyncio.create_task(run_demo(cfg))
+
+    # restart the broker once the vehicle is flying its mission
+    log_path = out / "flight_log.jsonl"
+    for _ in range(3000):
+        if log_path.exists() and '"target":"mission"' in log_path.read_text():
+            break
+        await asyncio.sleep(0.05)
+    else:
+        pytest.fail("the mission never started")
+    await asyncio.to_thread(broker.stop)
+    await asyncio.sleep(1.5)
+    await asyncio.to_thread(broker.start)
+
+    summary = await asyncio.wait_for(demo, 300)
+    await asyncio.sleep(2.0)
+    watcher.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await watcher
+    _check_flight(summary, out)
+    assert summary["bus"] == "mqtt"
+    published = [r for r in read_flight_log(log_path) if r["kind"] == "transition"]
+    assert published
+    assert "done" in states
+    assert summary["service_bus"]["reconnects"] >= 1
+    missing = set(summary["service_bus"]["status_seqs"]) - received
+    assert not missing, f"status messages lost across the broker restart: {sorted(missing)}"
+
+
+def msgspec_replace(obj: object, **kw: object) -> object:
+    import msgspec
+
+    return msgspec.structs.replace(obj, **kw)  # type: ignore[type-var]
