@@ -151,6 +151,7 @@ class SimulatorServer:
         self.max_udp_peers = max_udp_peers
         self._tick_task: asyncio.Task[None] | None = None
         self._tcp_tasks: set[asyncio.Task[None]] = set()
+        self._tcp_writers: set[asyncio.StreamWriter] = set()
         self._link_count = 0
         self.injectors: list[tuple[FaultInjector, FaultInjector]] = []
         self._closed = False
@@ -227,11 +228,12 @@ class SimulatorServer:
             self._tick_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._tick_task
-        for t in list(self._tcp_tasks):
-            t.cancel()
-        for t in list(self._tcp_tasks):
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
+        for w in list(self._tcp_writers):
+            w.close()  # the client tasks then see EOF and finish normally
+        if self._tcp_tasks:
+            _done, pending = await asyncio.wait(list(self._tcp_tasks), timeout=1.0)
+            for t in pending:
+                t.cancel()
         for ep in self.endpoints:
             for link in ep.peers.values():
                 self.vehicle.detach(link)
@@ -321,17 +323,19 @@ class SimulatorServer:
         peer = writer.get_extra_info("peername")
         link = self._new_link(f"tcpin:{peer}", writer.write)
         ep.peers[peer] = link
+        self._tcp_writers.add(writer)
         try:
             while True:
                 data = await reader.read(65536)
                 if not data:
                     break
                 self._deliver(link, data)
-        except (ConnectionError, asyncio.IncompleteReadError):
-            pass
+        except (ConnectionError, asyncio.IncompleteReadError, asyncio.CancelledError):
+            pass  # client gone or server closing: end this connection quietly
         finally:
             self.vehicle.detach(link)
             ep.peers.pop(peer, None)
+            self._tcp_writers.discard(writer)
             writer.close()
             if task is not None:
                 self._tcp_tasks.discard(task)

@@ -179,3 +179,45 @@ async def test_pymavlink_mavwp_reads_back_uploaded_ardupilot_mission(tmp_path: P
         assert abs(got[0].x - HOME.lat_deg) < 1e-5 and abs(got[0].z - HOME.alt_amsl_m) < 0.01
         for a, b in zip([reloaded.wp(i) for i in (1, 2)], got[1:], strict=True):
             assert abs(a.x - b.x) < 1e-5 and abs(a.y - b.y) < 1e-5 and abs(a.z - b.z) < 0.01
+
+
+@pytest.mark.skipif(bool(MAVSDK_ERROR), reason=MAVSDK_ERROR or "ok")
+async def test_mavsdk_mission_raw_home_at_zero_and_takeoff_on_ardupilot() -> None:
+    vehicle = VehicleSim("ardupilot", HOME, ScaledClock(2.0))
+    async with SimulatorServer(vehicle, "tcpin:127.0.0.1:0") as server:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(server.client_url("mavsdk"))
+            system = await mavsdk.first_autopilot(10.0)
+            assert system is not None
+            telemetry = TelemetryAsync(system)
+            # ArduPilot streams nothing unasked: MAVSDK must set the rate (as on real SITL).
+            await asyncio.wait_for(telemetry.set_rate_position(5.0), 10)
+
+            async def first_position():  # type: ignore[no-untyped-def]
+                async for pos in telemetry.subscribe_position():
+                    if math.isfinite(pos.latitude_deg):
+                        return pos
+                return None
+
+            pos = await asyncio.wait_for(first_position(), 10)
+            assert abs(pos.longitude_deg - HOME.lon_deg) < 1e-6
+            lat, lon = round(HOME.lat_deg * 1e7), round(HOME.lon_deg * 1e7)
+            items = [MissionItem(0, 0, 16, 1, 1, 0.0, 0.0, 0.0, 0.0, lat, lon, 0.0, 0)] + [
+                MissionItem(i, 3, 16, 0, 1, 0.0, 2.0, 0.0, 0.0, lat + 500 * i, lon, 20.0, 0)
+                for i in range(1, 4)
+            ]
+            mission_raw = MissionRawAsync(system)
+            await asyncio.wait_for(mission_raw.upload_mission(items), 20)
+            back = await asyncio.wait_for(mission_raw.download_mission(), 20)
+            assert len(back) == 4
+            assert (back[0].x, back[0].y) == (lat, lon) and abs(back[0].z - HOME.alt_amsl_m) < 0.01
+            assert [(b.x, b.z) for b in back[1:]] == [(i.x, i.z) for i in items[1:]]
+            action = ActionAsync(system)
+            await asyncio.wait_for(action.arm(), 10)
+            await asyncio.wait_for(action.set_takeoff_altitude(8.0), 10)
+            await asyncio.wait_for(action.takeoff(), 10)  # MAVSDK switches to GUIDED first
+            deadline = time.monotonic() + 20
+            while vehicle.state.rel_alt_m < 7.5 and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+            assert vehicle.state.mode == "GUIDED" and vehicle.state.rel_alt_m >= 7.5
