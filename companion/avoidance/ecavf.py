@@ -303,7 +303,26 @@ def field_velocity(
         amp = kf * fp.rv_speed_m_s * gate
         if fp.rv_gamma_scaled:
             amp = amp * g
-        m = m + amp[:, None] * n_s
+        if fp.rv_direction == "miss":
+            # ECAVF+ : push along the miss vector (the part of n orthogonal to the relative
+            # velocity), which widens the predicted closest approach instead of backing away
+            # in front of a head-on mover; horizontal tie-break when n is parallel to it.
+            wrel = vr_rows - vo_s
+            wn = np.sqrt(np.einsum("ki,ki->k", wrel, wrel))
+            w_hat = wrel / np.maximum(wn, 1e-9)[:, None]
+            e = n_s - np.einsum("ki,ki->k", n_s, w_hat)[:, None] * w_hat
+            en = np.sqrt(np.einsum("ki,ki->k", e, e))
+            lat = _cross(np.broadcast_to(np.array([0.0, 0.0, 1.0]), w_hat.shape), w_hat)
+            latn = np.sqrt(np.einsum("ki,ki->k", lat, lat))
+            lat = np.where(
+                (latn > 1e-9)[:, None],
+                lat / np.maximum(latn, 1e-12)[:, None],
+                np.array([0.0, 1.0, 0.0]),
+            )
+            e = np.where((en > 1e-6)[:, None], e / np.maximum(en, 1e-12)[:, None], lat)
+            m = m + amp[:, None] * e
+        else:
+            m = m + amp[:, None] * n_s
     # ---- weights over the influencing set (eqs. 42 / 45-48), normalised per row
     inv_d = 1.0 / np.maximum(r1, 1e-12)
     w = inv_d / np.bincount(rows, weights=inv_d, minlength=R)[rows]
@@ -325,6 +344,18 @@ def field_velocity(
     any_band = np.zeros(R, dtype=bool)
     any_band[rows] = True
     out = np.where(any_band[:, None], sigma[:, None] * hs + mt, goal_v)
+    if fp.guard_band_m > 0.0:
+        # ECAVF+ non-penetration guard: for obstacles closer than guard_band_m restore
+        # v_d . n >= max(0, V_b . n) (eq. 33, moving form), which the weighted blend of several
+        # nearby fields (and the hybrid weights) can violate; two projection passes.
+        near = r1 < fp.guard_band_m
+        if np.any(near):
+            rn, nn = rows[near], n_s[near]
+            target = np.maximum(vbn[near], 0.0)
+            for _ in range(2):
+                deficit = np.maximum(target - np.einsum("ki,ki->k", out[rn], nn), 0.0)
+                for i in range(3):
+                    out[:, i] += np.bincount(rn, weights=deficit * nn[:, i], minlength=R)
     return out.reshape(lead + (3,))
 
 

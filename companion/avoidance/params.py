@@ -60,6 +60,7 @@ class FieldParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     rv_k_max: float = 1.0e9
     rv_gate: Literal["obstacle", "closing"] = "obstacle"
     rv_gamma_scaled: bool = False
+    rv_direction: Literal["normal", "miss"] = "normal"
     # --- ECAVF hybrid weights (eqs. 45-49) ---
     hybrid_weights: bool = False
     a1: float = 0.9
@@ -73,8 +74,7 @@ class FieldParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     # --- project improvements (off in the paper's rows) ---
     rho_horizon_s: float = 0.0
     rho_max_m: float = 1.0e9
-    predictive_normal: bool = False
-    predict_horizon_s: float = 0.0
+    guard_band_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.rho_m <= 0 or self.lambda_over_rho <= 0 or self.b_over_rho2 < 0:

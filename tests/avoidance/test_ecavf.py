@@ -230,3 +230,49 @@ def test_controller_single_and_batch_shapes() -> None:
     assert v.shape == (3,)
     u = ctrl.acceleration(np.array([20.0, 20.0, 100.0]), np.zeros(3), centres, vels, radii)
     assert u.shape == (3,) and np.linalg.norm(u) <= P.vehicle.a_max_m_s2 + 1e-9
+
+
+def test_miss_direction_pushes_sideways_for_a_head_on_mover() -> None:
+    base = FieldParams(walls=False, relative_velocity=True)
+    miss = FieldParams(walls=False, relative_velocity=True, rv_direction="miss")
+    p = np.array([0.0, 0.0, 0.0])
+    v = np.array([30.0, 0.0, 0.0])
+    c = np.array([[55.0, 10.0, 0.0]])  # ahead, slightly left; boundary ~15 m away
+    vo = np.array([[-15.0, 0.0, 0.0]])  # head-on
+    r = np.array([40.0])
+    g = np.array([400.0, 0.0, 0.0])
+    a = field_velocity(base, p, v, g, c, vo, r, **KW)
+    b = field_velocity(miss, p, v, g, c, vo, r, **KW)
+    # the miss vector is -y (away from the obstacle, orthogonal to the closing motion)
+    assert b[1] < a[1]
+    assert b[0] > a[0]  # backs away less
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    dirn=st.tuples(*[st.floats(-1.0, 1.0)] * 3),
+    vo=st.tuples(*[st.floats(-20.0, 20.0)] * 3),
+)
+def test_guard_restores_non_penetration_with_hybrid_weights(dirn, vo) -> None:
+    n = np.array(dirn)
+    if np.linalg.norm(n) < 1e-3:
+        return
+    n /= np.linalg.norm(n)
+    fp = FieldParams(
+        walls=False,
+        hybrid_weights=True,
+        relative_velocity=True,
+        braking_inflation=False,
+        min_distance_m=1e-9,
+        guard_band_m=5.0,
+    )
+    centres = np.array([[0.0, 0.0, 0.0], [0.0, 75.0, 0.0], [60.0, 0.0, 30.0]])
+    vels = np.array([vo, [0.0, -12.0, 0.0], [3.0, 0.0, 0.0]])
+    radii = np.array([30.0, 30.0, 20.0])
+    p = 30.0 * n
+    if np.any(np.linalg.norm(p - centres[1:], axis=1) - radii[1:] < 1.0):
+        return
+    v_d = field_velocity(
+        fp, p, np.zeros(3), np.array([300.0, 40.0, 0.0]), centres, vels, radii, **KW
+    )
+    assert v_d @ n >= max(0.0, vels[0] @ n) - 1e-6
