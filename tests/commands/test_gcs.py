@@ -295,7 +295,7 @@ def test_bad_broker_url_is_one_line(broker, message, capsys):
 
 
 def test_unreachable_broker_is_one_line(capsys):
-    from tests.conftest import free_port
+    from companion.messaging.testing import free_port
 
     port = free_port()
     rc = main(

@@ -223,7 +223,7 @@ async def test_qos1_published_while_broker_down_is_delivered_after_restart(
 
 
 async def test_unreachable_broker_keeps_retrying():
-    from tests.conftest import free_port
+    from companion.messaging.testing import free_port
 
     bus = MqttBus(MqttParams(port=free_port(), **FAST))
     async with bus:
