@@ -64,7 +64,7 @@ def convert_struct(data: Any, typ: type[T], *, source: str = "<params>") -> T:
     try:
         return msgspec.convert(data, typ, strict=False)
     except msgspec.ValidationError as exc:
-        # msgspec reports "... - at `$.threats[2].radius_m`": turn that into "threats[2].radius_m: ..."
+        # msgspec reports "... - at `$.threats[2].radius_m`"; we print "threats[2].radius_m: ..."
         msg = str(exc)
         where = ""
         if " - at `$" in msg:

@@ -85,25 +85,27 @@ async def harness(tmp_path: Path, *, use_process: bool = False) -> AsyncIterator
     lat, lon, _ = world.origin.enu_to_geodetic(x, y, g)
     clock = ScaledClock(SPEEDUP)
     sim = VehicleSim("px4", GeoOrigin(float(lat), float(lon), g), clock)
-    async with SimulatorServer(sim, "udpin:127.0.0.1:0") as server:
-        async with InProcessBus(validator=Validator(wall=clock.utc_s)) as bus:
-            svc = CompanionService(
-                params,
-                bus=bus,
-                connect_url=server.client_url(),
-                clock=clock,
-                run_dir=tmp_path,
-                world=world,
-            )
-            task = asyncio.create_task(svc.run())
-            h = Harness(svc, bus, sim, server, clock, task, tmp_path)
-            try:
-                await wait_for(lambda: svc.sm.state == ServiceState.IDLE, 20.0, task)
-                yield h
-            finally:
-                svc.stop("test done")
-                with contextlib.suppress(Exception):
-                    await asyncio.wait_for(task, 15.0)
+    async with (
+        SimulatorServer(sim, "udpin:127.0.0.1:0") as server,
+        InProcessBus(validator=Validator(wall=clock.utc_s)) as bus,
+    ):
+        svc = CompanionService(
+            params,
+            bus=bus,
+            connect_url=server.client_url(),
+            clock=clock,
+            run_dir=tmp_path,
+            world=world,
+        )
+        task = asyncio.create_task(svc.run())
+        h = Harness(svc, bus, sim, server, clock, task, tmp_path)
+        try:
+            await wait_for(lambda: svc.sm.state == ServiceState.IDLE, 20.0, task)
+            yield h
+        finally:
+            svc.stop("test done")
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(task, 15.0)
 
 
 async def wait_for(pred: Any, timeout_s: float, task: asyncio.Task[None] | None = None) -> None:

@@ -79,12 +79,13 @@ def _run(args: argparse.Namespace) -> int:
         import contextlib
 
         async with contextlib.AsyncExitStack() as stack:
+            from companion.messaging.bus import Bus
             from companion.messaging.schema import Validator
 
             if args.broker:
                 from companion.messaging.mqtt_bus import MqttBus, mqtt_params_from_url
 
-                bus: object = await stack.enter_async_context(
+                bus: Bus = await stack.enter_async_context(
                     MqttBus(
                         mqtt_params_from_url(args.broker),
                         vehicle_id=params.vehicle_id,
@@ -101,7 +102,7 @@ def _run(args: argparse.Namespace) -> int:
             service = CompanionService(
                 params,
                 bus=bus,
-                connect_url=args.connect,  # type: ignore[arg-type]
+                connect_url=args.connect,
                 clock=clock,
                 run_dir=Path(args.log_dir),
             )
