@@ -484,6 +484,8 @@ def decode_message(
         raise MessageRejected("schema", _trim(str(exc))) from None
     except msgspec.DecodeError as exc:
         raise MessageRejected("malformed", _trim(str(exc))) from None
+    except RecursionError:
+        raise MessageRejected("malformed", "nested too deeply") from None
     if envelope.v != SCHEMA_VERSION:
         raise MessageRejected("version", f"v={envelope.v}, this service speaks v={SCHEMA_VERSION}")
     typ = MESSAGE_TYPES.get(envelope.type)
@@ -498,6 +500,8 @@ def decode_message(
         message = _MESSAGE_DECODER.decode(data)
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise MessageRejected("schema", _trim(str(exc))) from None
+    except RecursionError:
+        raise MessageRejected("malformed", "nested too deeply") from None
     check_message(message)
     check_age(
         message,

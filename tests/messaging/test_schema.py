@@ -202,6 +202,20 @@ def test_each_reject_reason():
     assert reason_of(raw_of(cmd)) == "schema"
 
 
+@pytest.mark.parametrize(
+    "raw",
+    [
+        b"[" * 60000,
+        b'{"a":' * 13000,
+        b'{"type":"status","v":1,"x":' + b"[" * 30000 + b"]" * 30000 + b"}",
+        b'{"type":"status","v":1,"ts":1,"vehicle_id":"u","state":"s","detail":' + b'{"a":' * 12000,
+    ],
+    ids=["arrays", "objects", "nested-unknown-field", "nested-in-field"],
+)
+def test_deep_nesting_is_rejected_not_a_recursion_error(raw):
+    assert reason_of(raw) in ("malformed", "schema")
+
+
 def test_non_finite_python_values_are_refused_on_both_sides():
     nested = ObstacleReport(
         vehicle_id="uav1",
