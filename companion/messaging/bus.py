@@ -15,7 +15,8 @@ what the MQTT bus rejects. A subscription yields ``(topic, message)`` pairs, whe
 is a :class:`MessageRejected` for a payload that failed validation (already counted).
 
 Per-subscription queues are bounded: when full, the oldest QoS 0 item is dropped (and
-counted); QoS 1 items are never dropped by the bound.
+counted); QoS 1 items may overfill the queue up to ten times its size (a reader that stopped
+reading), after which the oldest item is dropped and counted.
 """
 
 from __future__ import annotations
@@ -88,6 +89,10 @@ DEFAULT_QOS: dict[MessageKind, int] = {
     "command_reply": 1,
 }
 RETAINED_KINDS: frozenset[MessageKind] = frozenset({"status"})
+
+_QOS1_HARD_FACTOR = 10
+"""QoS 1 items may overfill a subscription queue up to this many times ``maxsize``; past
+that (a reader that stopped reading) the oldest item is dropped, so memory stays bounded."""
 
 Delivery = tuple[str, Message | MessageRejected]
 """What a subscription yields: the topic, and the message or the reason it was rejected."""
@@ -293,6 +298,10 @@ class Subscription:
                     self.dropped += 1
                     self._host._count_drop()
                     return
+                if len(self._items) >= _QOS1_HARD_FACTOR * self.maxsize:  # reader stuck
+                    self._items.popleft()
+                    self.dropped += 1
+                    self._host._count_drop()
         self._items.append((topic, payload, qos))
         self._wakeup.set()
 

@@ -156,6 +156,10 @@ async def test_qos0_drop_oldest_and_qos1_kept():
                 await send(bus, status(seq=i))
             await send(bus, telemetry(seq=5))  # full of QoS 1 items: the QoS 0 newcomer goes
             assert sub.pending() == 3 and sub.dropped == 2
+            for i in range(40):  # a stuck reader: QoS 1 is capped at 10 x maxsize
+                await send(bus, status(seq=100 + i))
+            assert sub.pending() == 30 and sub.dropped == 2 + 13
+            assert (await sub.next_message(1))[1].seq == 110  # 0, 1, 2, 100..109 dropped
 
 
 async def test_rejected_payloads_are_yielded_and_counted():
