@@ -24,7 +24,7 @@ pilot modes (STABILIZE, ALT_HOLD, LOITER, POSHOLD, BRAKE) all hold position.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import ClassVar, Literal, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -522,17 +522,11 @@ class ArduPilotPersonality(Personality):
         )
 
 
-@dataclass(slots=True)
-class _Registry:
-    classes: dict[str, type[Personality]] = field(
-        default_factory=lambda: {"px4": Px4Personality, "ardupilot": ArduPilotPersonality}
-    )
-
-
 def make_personality(name: str) -> Personality:
     """``"px4"`` or ``"ardupilot"`` (also ``"apm"``, ``"arducopter"``) -> a personality."""
     key = {"apm": "ardupilot", "arducopter": "ardupilot"}.get(name.lower(), name.lower())
-    classes = _Registry().classes
-    if key not in classes:
-        raise ValueError(f"unknown autopilot personality {name!r} (px4 or ardupilot)")
-    return classes[key]()
+    if key == "px4":
+        return Px4Personality()
+    if key == "ardupilot":
+        return ArduPilotPersonality()
+    raise ValueError(f"unknown autopilot personality {name!r} (px4 or ardupilot)")

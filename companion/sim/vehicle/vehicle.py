@@ -253,6 +253,9 @@ class VehicleSim:
         self.reached: list[int] = []
         self.battery_pct = 100.0
         self.statustexts: list[str] = []
+        self._cache: dict[int, Any] = {}  # messages built during the current step
+        self._yaw_target: float | None = None
+        self._yaw_rate_cmd: float | None = None
         self.mission_store = MissionStore(
             self.p,
             home_item=self._home_item,
@@ -260,9 +263,6 @@ class VehicleSim:
             on_changed=self._mission_changed,
         )
         self._mission_changed(0)
-        self._cache: dict[int, Any] = {}
-        self._yaw_target: float | None = None
-        self._yaw_rate_cmd: float | None = None
 
     # ================================================================ public views
     @property
@@ -500,6 +500,8 @@ class VehicleSim:
     def _external_cmd(self) -> np.ndarray:
         if self._takeoff_target_down is not None:  # ArduCopter GUIDED takeoff
             return self._takeoff_cmd(on_done=lambda: None)
+        if isinstance(self.p, ArduPilotPersonality) and self.landed and not self._auto_armed:
+            return np.zeros(3)  # Copter GUIDED leaves the ground only via NAV_TAKEOFF
         ext = self._ext
         if ext is None:
             return self._goto(self.hold_ned, self.p.max_xy_speed_m_s(self.params))
@@ -666,8 +668,7 @@ class VehicleSim:
         if self.p.seq0_is_home and len(self.mission_store.mission) <= 1:
             self.mission_current = 0
         self._mexec = _MissionExec()
-        if hasattr(self, "_cache"):
-            self._send_mission_current()
+        self._send_mission_current()
 
     def _rtl_start(self) -> None:
         climb_down = -max(self.p.rtl_alt_rel_m(self.params), -float(self.pos[2]))
@@ -762,11 +763,7 @@ class VehicleSim:
             self._mexec.auto_rtl = False
         if b != "mission":
             self._speed_override = None
-        self.heartbeat_now()
-
-    def heartbeat_now(self) -> None:
-        if hasattr(self, "_cache"):
-            self._cache.pop(M.MAVLINK_MSG_ID_HEARTBEAT, None)
+        self._cache.pop(M.MAVLINK_MSG_ID_HEARTBEAT, None)  # next HEARTBEAT shows the new mode
 
     def _arm(self) -> None:
         self.armed = True
@@ -1209,9 +1206,7 @@ class VehicleSim:
                 1000 if self.armed else 50, int(self.battery_pct), 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
         if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
-            mv = int(12600 - (100.0 - self.battery_pct) * 20)
-            cells = [4200] * 3 + [65535] * 7
-            del mv
+            cells = [round(4200 - (100.0 - self.battery_pct) * 7)] * 3 + [65535] * 7
             return M.MAVLink_battery_status_message(
                 0, 0, 0, 2500, cells, 1000 if self.armed else 50, -1, -1, int(self.battery_pct)
             )

@@ -141,3 +141,14 @@ def test_ardupilot_position_target_does_not_time_out() -> None:
     h.run_until(lambda: abs(h.v.state.position_ned_m[0] - 30.0) < 0.3, 60)
     h.advance(10.0)
     assert abs(h.v.state.position_ned_m[0] - 30.0) < 0.3
+
+
+def test_ardupilot_guided_velocity_does_not_lift_off_without_takeoff() -> None:
+    h = Harness("ardupilot")
+    h.set_mode_apm(4)
+    h.command(ARM, 1)
+    for _ in range(40):
+        h.velocity(0, 0, -2.0)
+        h.advance(0.05)
+    assert h.v.state.landed
+    # PX4 does take off from an offboard velocity stream (MAVSDK offboard takeoff pattern).

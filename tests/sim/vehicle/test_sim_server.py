@@ -219,3 +219,18 @@ def test_signing_key_length_checked() -> None:
     with pytest.raises(ValueError):
         SigningConfig(b"short")
     Link(1, 1, lambda b: None, signing=SigningConfig(KEY))
+
+
+async def test_faults_per_direction() -> None:
+    faults = LinkFaults(tx=FaultConfig(loss=0.5), rx=FaultConfig(), seed=1)
+    v = VehicleSim("px4", HOME, ScaledClock(5.0))
+    async with SimulatorServer(v, "udpin:127.0.0.1:0", faults=faults) as srv:
+        c = await UdpClient().connect_udp(srv.port)
+        for _ in range(20):
+            c.heartbeat()
+        await c.recv("HEARTBEAT", 5)
+        await asyncio.sleep(0.3)
+        tx, rx = srv.injectors[0]
+        assert rx.sent == 20 and rx.dropped == 0
+        assert tx.sent > 10 and 0 < tx.dropped < tx.sent
+        await c.close()

@@ -117,3 +117,13 @@ def test_rtl_and_land_then_auto_disarm(name: str) -> None:
     assert h2.command(M.MAV_CMD_NAV_LAND) == 0
     h2.run_until(lambda: h2.v.state.landed, 60)
     h2.run_until(lambda: not h2.v.state.armed, 5)
+
+
+def test_command_int_takeoff_frames() -> None:
+    # COMMAND_INT: PX4 reads z in the frame given (6 = relative to home).
+    h = Harness("px4")
+    h.command(ARM, 1)
+    h.send(M.MAVLink_command_int_message(1, 1, 6, TAKEOFF, 0, 0, 0, 0, 0, NAN, 0, 0, 12.0))
+    assert h.take("COMMAND_ACK")[-1].result == 0
+    h.run_until(lambda: h.v.state.mode == "AUTO.LOITER", 40)
+    assert abs(h.v.state.rel_alt_m - 12.0) < 0.8
