@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default=",".join(DEFAULT_METHODS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--chunk", type=int, default=50, help="worlds simulated per batch task")
+    ap.add_argument("--chunk", type=int, default=100, help="worlds simulated per batch task")
     ap.add_argument("--params", default=None, help="avoidance params TOML (default: packaged)")
     ap.add_argument("--dt", type=float, default=None, help="override vehicle.dt_s")
     ap.add_argument("--md", default=None, help="also write the markdown tables here")

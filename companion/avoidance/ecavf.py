@@ -130,6 +130,8 @@ def field_velocity(
     box_min_m: FloatArray | None = None,
     box_max_m: FloatArray | None = None,
     wall_offset_m: float = 0.0,
+    near_out: NDArray[np.bool_] | None = None,
+    near_margin_m: float = 0.0,
 ) -> FloatArray:
     """Desired velocity (..., 3) of the (E)CAVF for UAV state ``(p, v)`` and the obstacles.
 
@@ -137,6 +139,10 @@ def field_velocity(
     the braking inflation, ``rho_horizon_s`` and the relative-velocity factor. With
     ``box_min_m``/``box_max_m`` the six box walls are added as planar obstacles (reference 2.6),
     their distance reduced by ``wall_offset_m`` (the UAV radius).
+
+    If ``near_out`` (a boolean array of the flattened batch size) is given, it is set for every
+    row with some pair closer than ``rho + near_margin_m`` (used by the controller to skip the
+    numerical Jacobian where the field is the analytic goal field).
 
     Implementation: the sphere geometry and the band test run on all (row, obstacle) pairs; the
     rest of the field (gamma, beta, rotation, moving and relative-velocity terms, weights) only
@@ -189,8 +195,14 @@ def field_velocity(
         else:
             rho1e = np.maximum(rho1, fp.min_distance_m)
         band = rho1e < (fp.rho_m if rho_all is None else rho_all)
-        if mask is not None:
-            band &= np.broadcast_to(mask, lead + (n_obs,)).reshape(R, n_obs)
+        mk2 = None if mask is None else np.broadcast_to(mask, lead + (n_obs,)).reshape(R, n_obs)
+        if mk2 is not None:
+            band &= mk2
+        if near_out is not None:
+            nb = rho1e < (fp.rho_m if rho_all is None else rho_all) + near_margin_m
+            if mk2 is not None:
+                nb &= mk2
+            near_out |= nb.any(axis=1)
         rows, cols = np.nonzero(band)
         if rows.size:
             n_s = d[rows, cols] * inv[rows, cols][:, None]
@@ -227,7 +239,10 @@ def field_velocity(
             rho1e_w = np.maximum(rho_w - closing_w**2 / (2.0 * a_max_m_s2), fp.min_distance_m)
         else:
             rho1e_w = np.maximum(rho_w, fp.min_distance_m)
-        rows_w, cols_w = np.nonzero(rho1e_w < (fp.rho_m if rho_wall is None else rho_wall))
+        rho_wl = fp.rho_m if rho_wall is None else rho_wall
+        rows_w, cols_w = np.nonzero(rho1e_w < rho_wl)
+        if near_out is not None:
+            near_out |= (rho1e_w < rho_wl + near_margin_m).any(axis=1)
         if rows_w.size:
             eye6 = np.concatenate([np.eye(3), -np.eye(3)])
             n_w = eye6[cols_w]
@@ -397,6 +412,7 @@ class FieldController:
             else None
         )
         self._buf: FloatArray | None = None
+        self._was_near = True
         self._buf_i = 0
         self._buf_n = 0
         self.jacobian_step_m = vehicle.jacobian_step_over_rho * field.rho_m
@@ -435,8 +451,13 @@ class FieldController:
         vels: FloatArray,
         radii: FloatArray,
         mask: NDArray[np.bool_] | None,
+        near_out: NDArray[np.bool_] | None = None,
+        rows: NDArray[np.intp] | None = None,
     ) -> FloatArray:
         vp = self.vehicle
+        bmin, bmax = self.box_min, self.box_max
+        if rows is not None and bmin is not None and bmax is not None:
+            bmin, bmax = bmin[rows], bmax[rows]
         if self.ignore_obstacles:
             centres = centres[..., :0, :]
             vels = vels[..., :0, :]
@@ -453,10 +474,25 @@ class FieldController:
             v_max_m_s=vp.v_max_m_s,
             a_max_m_s2=vp.a_max_m_s2,
             mask=mask,
-            box_min_m=None if self.ignore_obstacles else self.box_min,
-            box_max_m=None if self.ignore_obstacles else self.box_max,
+            box_min_m=None if self.ignore_obstacles else bmin,
+            box_max_m=None if self.ignore_obstacles else bmax,
             wall_offset_m=vp.uav_radius_m,
+            near_out=near_out,
+            near_margin_m=2.0 * self.jacobian_step_m + 1.0,
         )
+
+    def _goal_field_jv(self, p: FloatArray, v: FloatArray, goal: FloatArray) -> FloatArray:
+        """Analytic J v of the (capped) goal field ``s(L) (G - P)``: ``-v`` where uncapped and
+        ``-(v_max / L) (v - (u.v) u)`` where the speed is v_max (u = unit(G - P))."""
+        to_goal = goal - p
+        L = np.sqrt(_dot(to_goal, to_goal))
+        u = to_goal / np.maximum(L, 1e-12)[:, None]
+        vm = self.vehicle.v_max_m_s
+        capped = vm < L
+        if self.field.speed_law:
+            capped = capped | (L > self.field.d_od_m)
+        tang = v - _dot(u, v)[:, None] * u
+        return np.where(capped[:, None], -(vm / np.maximum(L, 1e-12))[:, None] * tang, -v)
 
     def desired_velocity(
         self,
@@ -538,7 +574,8 @@ class FieldController:
         ``J v`` is the central difference of the raw field along ``v``:
         ``(f(p + delta v/|v|) - f(p - delta v/|v|)) |v| / (2 delta)``, delta = rho/100 -- the same
         second-order central-difference approximation as forming J column by column and
-        multiplying by v, at 3 instead of 7 field evaluations.
+        multiplying by v, at 3 instead of 7 field evaluations. When every row is farther than
+        ``rho + 2 delta + 1 m`` from every band the analytic Jacobian of the goal field is used.
         """
         from companion.avoidance.tracking import tracking_acceleration
 
@@ -546,17 +583,34 @@ class FieldController:
         delta = self.jacobian_step_m
         spd = np.sqrt(_dot(v, v))
         dirn = v / np.maximum(spd, 1e-12)[..., None]
-        p3 = np.stack([p, p + delta * dirn, p - delta * dirn])
-        f3 = self._field(
-            p3,
-            v[None],
-            self.goal[None],
-            c[None],
-            vo[None],
-            r[None],
-            None if mk is None else mk[None],
-        )
-        vd = self._buffered(f3[0], v)
-        jv = (f3[1] - f3[2]) * (spd / (2.0 * delta))[..., None]
+        B = p.shape[0]
+        analytic_ok = self.field.goal_exponent == 0.0
+        f0 = None
+        if analytic_ok and not self._was_near:
+            near = np.zeros(B, dtype=bool)
+            f0 = self._field(p, v, self.goal, c, vo, r, mk, near_out=near)
+            self._was_near = bool(np.any(near))
+        if f0 is None or self._was_near:
+            # numerical J v: one stacked call at p and p +- delta v/|v| (numpy call overhead
+            # dominates at these sizes, so one call over 3B rows beats separate calls)
+            p3 = np.stack([p, p + delta * dirn, p - delta * dirn])
+            near3 = np.zeros(3 * B, dtype=bool)
+            f3 = self._field(
+                p3,
+                v[None],
+                self.goal[None],
+                c[None],
+                vo[None],
+                r[None],
+                None if mk is None else mk[None],
+                near_out=near3,
+            )
+            self._was_near = bool(np.any(near3[:B]))
+            f0 = f3[0]
+            jv = (f3[1] - f3[2]) * (spd / (2.0 * delta))[..., None]
+        else:
+            # no band within reach of the probes: analytic Jacobian of the goal field
+            jv = self._goal_field_jv(p, v, self.goal)
+        vd = self._buffered(f0, v)
         u = tracking_acceleration(vd, v, jv, self.vehicle)
         return u[0] if self._single else u

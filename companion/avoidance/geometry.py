@@ -160,7 +160,8 @@ def ellipsoid_boundary(
     onehot = np.arange(3) == k[..., None]
     qk = np.sum(np.where(onehot, qa, 0.0), axis=-1)
     amin = np.sqrt(amin2)
-    medial = ~outside & (qk <= 1e-12 * np.maximum(amin, 1.0))
+    g_newton = np.sum((x / ax) ** 2, axis=-1)
+    medial = ~outside & (qk <= 1e-12 * np.maximum(amin, 1.0)) & (np.abs(g_newton - 1.0) > 1e-9)
     if np.any(medial):
         den = a2 - amin2[..., None]
         xm = np.where(onehot, 0.0, a2 * qa / np.where(np.abs(den) > 1e-300, den, np.inf))

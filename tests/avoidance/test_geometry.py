@@ -123,7 +123,7 @@ def test_segment_point_min_distance_against_sampling(r0, r1) -> None:
     brute = np.min(np.linalg.norm(a + s * (b - a), axis=1))
     got = float(segment_point_min_distance(a, b))
     assert got <= brute + 1e-9
-    assert got >= brute - np.linalg.norm(b - a) / 2000
+    assert got >= brute - np.linalg.norm(b - a) / 2000 - 1e-12  # grid step + round-off
 
 
 def test_sphere_query_at_centre_has_unit_normal() -> None:
