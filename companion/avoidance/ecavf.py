@@ -52,6 +52,8 @@ already include the UAV radius. Everything is vectorised over obstacles and batc
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -112,6 +114,231 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
     out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
     return out
+
+
+def _field_single(
+    fp: FieldParams,
+    p: FloatArray,
+    v: FloatArray,
+    goal: FloatArray,
+    c: FloatArray,
+    vo: FloatArray,
+    r: FloatArray,
+    v_max: float,
+    a_max: float,
+    mask: NDArray[np.bool_] | None,
+    box_min: FloatArray | None,
+    box_max: FloatArray | None,
+    wall_offset: float,
+    near_margin: float = 0.0,
+) -> tuple[FloatArray, bool]:
+    """Scalar fast path of :func:`field_velocity` for one UAV (same formulas, same results).
+
+    The band test runs vectorised over the N obstacles; the few in-band obstacles and the walls
+    are then evaluated with Python floats, which avoids ~60 numpy calls on tiny arrays.
+    Returns the velocity and whether some pair is closer than ``rho + near_margin``.
+    """
+    near = False
+    px, py, pz = p.tolist()
+    vx, vy, vz = v.tolist()
+    gx, gy, gz = goal.tolist()
+    tx, ty, tz = gx - px, gy - py, gz - pz
+    L = math.sqrt(tx * tx + ty * ty + tz * tz)
+    Ls = max(L, 1e-12)
+    if fp.speed_law:
+        sc = v_max / Ls if fp.d_od_m < L else min(1.0, v_max / Ls)
+    else:
+        sc = min(1.0, v_max / Ls)
+    goal_v = (tx * sc, ty * sc, tz * sc)
+    rho0 = fp.rho_m
+    hor = fp.rho_horizon_s
+    inflate = fp.braking_inflation
+    eps = fp.min_distance_m
+    cand: list[
+        tuple[
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+            float,
+        ]
+    ] = []
+    # (n, rho1e, rho, centre, v_obs, dist) per in-band pair
+    if c.shape[0]:
+        d = p - c
+        dist = np.sqrt(np.einsum("ni,ni->n", d, d))
+        rho1 = dist - r
+        closing = np.maximum(np.einsum("ni,ni->n", d, vo - v) / np.maximum(dist, 1e-12), 0.0)
+        rho_all = np.minimum(rho0 + hor * closing, fp.rho_max_m) if hor > 0.0 else rho0
+        if inflate:
+            rho1e = np.maximum(rho1 - closing * closing / (2.0 * a_max), eps)
+        else:
+            rho1e = np.maximum(rho1, eps)
+        slack = rho1e - rho_all
+        if mask is not None:
+            slack = np.where(mask, slack, np.inf)
+        band = slack < 0.0
+        near = bool(slack.min() < near_margin)
+        idx = np.flatnonzero(band)
+        if idx.size:
+            dl = d[idx].tolist()
+            dsl = dist[idx].tolist()
+            r1l = rho1e[idx].tolist()
+            rhl = rho_all[idx].tolist() if hor > 0.0 else [rho0] * idx.size
+            cl = c[idx].tolist()
+            vol = vo[idx].tolist()
+            for (dx, dy, dz), ds, r1, rh, (cx, cy, cz), (ox, oy, oz) in zip(
+                dl, dsl, r1l, rhl, cl, vol, strict=True
+            ):
+                inv = 1.0 / max(ds, 1e-12)
+                cand.append(
+                    (dx * inv, dy * inv, dz * inv, r1, rh, cx, cy, cz, ox, oy, oz, dx, dy, dz, ds)
+                )
+    if box_min is not None and box_max is not None:
+        bmin = box_min.tolist()
+        bmax = box_max.tolist()
+        pl = (px, py, pz)
+        vl = (vx, vy, vz)
+        for ax in range(3):
+            for lower in (True, False):
+                dw = (pl[ax] - bmin[ax] if lower else bmax[ax] - pl[ax]) - wall_offset
+                vn = vl[ax] if lower else -vl[ax]
+                cw = max(-vn, 0.0)
+                rh = min(rho0 + hor * cw, fp.rho_max_m) if hor > 0.0 else rho0
+                r1 = max(dw - cw * cw / (2.0 * a_max), eps) if inflate else max(dw, eps)
+                near = near or r1 < rh + near_margin
+                if r1 < rh:
+                    nrm = [0.0, 0.0, 0.0]
+                    nrm[ax] = 1.0 if lower else -1.0
+                    cen = [0.5 * (bmin[i] + bmax[i]) for i in range(3)]
+                    cen[ax] = bmin[ax] if lower else bmax[ax]
+                    cand.append(
+                        (
+                            nrm[0],
+                            nrm[1],
+                            nrm[2],
+                            r1,
+                            rh,
+                            cen[0],
+                            cen[1],
+                            cen[2],
+                            0.0,
+                            0.0,
+                            0.0,
+                            nrm[0] * dw,
+                            nrm[1] * dw,
+                            nrm[2] * dw,
+                            dw,
+                        )
+                    )
+    if not cand:
+        return np.array(goal_v), near
+    lam_r = fp.lambda_over_rho
+    b_r = fp.b_over_rho2
+    hs = [0.0, 0.0, 0.0]
+    mt = [0.0, 0.0, 0.0]
+    ws: list[float] = []
+    mws: list[float] = []
+    terms: list[tuple[float, float, float, float, float, float]] = []
+    guard: list[tuple[float, float, float, float]] = []
+    sqrt, cos, sin, atan2, exp = math.sqrt, math.cos, math.sin, math.atan2, math.exp
+    for nx, ny, nz, r1, rh, cx, cy, cz, ox, oy, oz, dx, dy, dz, ds in cand:
+        x = (2.0 * r1 - rh) / (r1 * (r1 - rh))
+        y = lam_r * rh * x
+        g = 0.5 + y / sqrt(1.0 + 4.0 * y * y)
+        be = exp(-min(b_r * rh * rh * x * x, 700.0))
+        ax_, ay_, az_ = gx - cx, gy - cy, gz - cz
+        an = max(sqrt(ax_ * ax_ + ay_ * ay_ + az_ * az_), 1e-12)
+        ax_, ay_, az_ = ax_ / an, ay_ / an, az_ / an
+        bx, by, bz = g * L * nx + tx, g * L * ny + ty, g * L * nz + tz
+        kx, ky, kz = ay_ * nz - az_ * ny, az_ * nx - ax_ * nz, ax_ * ny - ay_ * nx
+        kn = sqrt(kx * kx + ky * ky + kz * kz)
+        theta = atan2(kn, ax_ * nx + ay_ * ny + az_ * nz)
+        if kn < 1e-9:
+            kx, ky, kz = -az_ * ax_, -az_ * ay_, 1.0 - az_ * az_
+            kn = sqrt(kx * kx + ky * ky + kz * kz)
+            if kn < 1e-9:
+                kx, ky, kz = -ay_ * ax_, 1.0 - ay_ * ay_, -ay_ * az_
+                kn = sqrt(kx * kx + ky * ky + kz * kz)
+        if kn > 0.0:
+            kx, ky, kz = kx / kn, ky / kn, kz / kn
+        al = 0.5 * be * theta
+        ca, sa = cos(al), sin(al)
+        kv = (kx * bx + ky * by + kz * bz) * (1.0 - ca)
+        hx = bx * ca + (ky * bz - kz * by) * sa + kx * kv
+        hy = by * ca + (kz * bx - kx * bz) * sa + ky * kv
+        hz = bz * ca + (kx * by - ky * bx) * sa + kz * kv
+        if fp.goal_exponent != 0.0:
+            sL = Ls ** (-fp.goal_exponent)
+            hx, hy, hz = hx * sL, hy * sL, hz * sL
+        vbn = ox * nx + oy * ny + oz * nz
+        rec = min(vbn, 0.0)
+        mx, my, mz = g * (ox - rec * nx), g * (oy - rec * ny), g * (oz - rec * nz)
+        if fp.relative_velocity:
+            vu1 = vx * nx + vy * ny + vz * nz
+            kf = min(abs(vu1 - vbn) / max(abs(vu1), fp.rv_min_uav_speed_m_s), fp.rv_k_max)
+            gate = vbn > 0.0 if fp.rv_gate == "obstacle" else (vbn - vu1) > 0.0
+            if gate:
+                amp = kf * fp.rv_speed_m_s * (g if fp.rv_gamma_scaled else 1.0)
+                ex, ey, ez = nx, ny, nz
+                if fp.rv_direction == "miss":
+                    wx, wy, wz = vx - ox, vy - oy, vz - oz
+                    wn = max(sqrt(wx * wx + wy * wy + wz * wz), 1e-9)
+                    wx, wy, wz = wx / wn, wy / wn, wz / wn
+                    dn = nx * wx + ny * wy + nz * wz
+                    ex, ey, ez = nx - dn * wx, ny - dn * wy, nz - dn * wz
+                    en = sqrt(ex * ex + ey * ey + ez * ez)
+                    if en > 1e-6:
+                        ex, ey, ez = ex / en, ey / en, ez / en
+                    else:
+                        lx, ly = -wy, wx
+                        ln = sqrt(lx * lx + ly * ly)
+                        ex, ey, ez = (lx / ln, ly / ln, 0.0) if ln > 1e-9 else (0.0, 1.0, 0.0)
+                mx, my, mz = mx + amp * ex, my + amp * ey, mz + amp * ez
+        ws.append(1.0 / max(r1, 1e-12))
+        if fp.hybrid_weights:
+            spd = sqrt(ox * ox + oy * oy + oz * oz)
+            cth = (ox * dx + oy * dy + oz * dz) / max(spd * ds, 1e-12) if spd > 1e-9 else 0.0
+            cth = max(cth, fp.cos_floor)
+            mws.append(1.0 / cth if fp.motion_weights == "printed" else cth)
+        terms.append((hx, hy, hz, mx, my, mz))
+        if r1 < fp.guard_band_m:
+            guard.append((nx, ny, nz, max(vbn, 0.0)))
+    sw = sum(ws)
+    w = [x / sw for x in ws]
+    if fp.hybrid_weights:
+        sm = sum(mws)
+        w = [fp.a1 * a + fp.a2 * b / sm for a, b in zip(w, mws, strict=True)]
+    for wi, (hx, hy, hz, mx, my, mz) in zip(w, terms, strict=True):
+        hs[0] += wi * hx
+        hs[1] += wi * hy
+        hs[2] += wi * hz
+        mt[0] += wi * mx
+        mt[1] += wi * my
+        mt[2] += wi * mz
+    hn = sqrt(hs[0] ** 2 + hs[1] ** 2 + hs[2] ** 2)
+    mn = sqrt(mt[0] ** 2 + mt[1] ** 2 + mt[2] ** 2)
+    sigma = min(1.0, max(0.0, v_max - mn) / max(hn, 1e-12))
+    out = [sigma * hs[i] + mt[i] for i in range(3)]
+    for _ in range(2 if guard else 0):
+        add = [0.0, 0.0, 0.0]
+        for nx, ny, nz, tgt in guard:
+            dfc = max(tgt - (out[0] * nx + out[1] * ny + out[2] * nz), 0.0)
+            add[0] += dfc * nx
+            add[1] += dfc * ny
+            add[2] += dfc * nz
+        out = [out[i] + add[i] for i in range(3)]
+    return np.array(out), near
 
 
 def field_velocity(
@@ -458,6 +685,41 @@ class FieldController:
         bmin, bmax = self.box_min, self.box_max
         if rows is not None and bmin is not None and bmax is not None:
             bmin, bmax = bmin[rows], bmax[rows]
+        n_blocks = int(np.prod(centres.shape[:-2])) if centres.ndim > 2 else 1
+        rows_p = p.reshape(-1, 3)
+        if n_blocks == 1 and rows_p.shape[0] <= 3:
+            # one vehicle (possibly with its two Jacobian probes): scalar fast path per row
+            keep = 0 if self.ignore_obstacles else None
+            c1 = centres.reshape(-1, 3)[:keep]
+            vo1 = vels.reshape(-1, 3)[:keep]
+            r1 = (radii.reshape(-1) + vp.uav_radius_m)[:keep]
+            m1 = None if (mask is None or self.ignore_obstacles) else mask.reshape(-1)
+            b0 = None if (self.ignore_obstacles or bmin is None) else bmin.reshape(-1, 3)[0]
+            b1 = None if (self.ignore_obstacles or bmax is None) else bmax.reshape(-1, 3)[0]
+            rv = np.broadcast_to(v, p.shape).reshape(-1, 3)
+            rg = np.broadcast_to(goal, p.shape).reshape(-1, 3)
+            margin = 2.0 * self.jacobian_step_m + 1.0
+            res = np.empty_like(rows_p)
+            for i in range(rows_p.shape[0]):
+                res[i], nr = _field_single(
+                    self.field,
+                    rows_p[i],
+                    rv[i],
+                    rg[i],
+                    c1,
+                    vo1,
+                    r1,
+                    vp.v_max_m_s,
+                    vp.a_max_m_s2,
+                    m1,
+                    b0,
+                    b1,
+                    vp.uav_radius_m,
+                    margin,
+                )
+                if near_out is not None:
+                    near_out[i] |= nr
+            return res.reshape(p.shape)
         if self.ignore_obstacles:
             centres = centres[..., :0, :]
             vels = vels[..., :0, :]
@@ -490,7 +752,7 @@ class FieldController:
         vm = self.vehicle.v_max_m_s
         capped = vm < L
         if self.field.speed_law:
-            capped = capped | (L > self.field.d_od_m)
+            capped = capped | (self.field.d_od_m < L)
         tang = v - _dot(u, v)[:, None] * u
         return np.where(capped[:, None], -(vm / np.maximum(L, 1e-12))[:, None] * tang, -v)
 

@@ -276,3 +276,48 @@ def test_guard_restores_non_penetration_with_hybrid_weights(dirn, vo) -> None:
         fp, p, np.zeros(3), np.array([300.0, 40.0, 0.0]), centres, vels, radii, **KW
     )
     assert v_d @ n >= max(0.0, vels[0] @ n) - 1e-6
+
+
+@pytest.mark.parametrize("method", ["cavf", "ecavf-rv", "ecavf", "ecavf-plus", "straight"])
+def test_single_vehicle_fast_path_equals_batched_path(method: str) -> None:
+    P = load_avoidance_params()
+    fp = P.methods[method].field
+    ign = P.methods[method].kind == "straight"
+    rng = np.random.default_rng(21)
+    goal = np.array([380.0, 380.0, 100.0])
+    box = (np.zeros(3), np.array([400.0, 400.0, 200.0]))
+    for _ in range(40):
+        n = int(rng.integers(0, 12))
+        p = rng.uniform([5, 5, 5], [395, 395, 195])
+        v = rng.uniform(-30, 30, 3)
+        dirs = rng.normal(size=(n, 3))
+        dirs /= np.maximum(np.linalg.norm(dirs, axis=1), 1e-9)[:, None]
+        r = rng.uniform(20, 40, n)
+        c = p + dirs * (r + rng.uniform(0.5, 120.0, n))[:, None]
+        vo = rng.uniform(-20, 20, (n, 3)) * (rng.uniform(size=n) < 0.6)[:, None]
+        mask = rng.uniform(size=n) < 0.9
+        single = FieldController(
+            fp, P.vehicle, goal, ignore_obstacles=ign, box_min_m=box[0], box_max_m=box[1]
+        )
+        batch = FieldController(
+            fp,
+            P.vehicle,
+            np.stack([goal, goal]),
+            ignore_obstacles=ign,
+            box_min_m=box[0],
+            box_max_m=box[1],
+        )
+        two = (
+            np.stack([p, p]),
+            np.stack([v, v]),
+            np.stack([c, c]),
+            np.stack([vo, vo]),
+            np.stack([r, r]),
+            np.stack([mask, mask]),
+        )
+        a = single.desired_velocity(p, v, c, vo, r, mask)
+        b = batch.desired_velocity(*two)
+        assert np.allclose(a, b[0], rtol=1e-9, atol=1e-9)
+        ua = single.acceleration(p, v, c, vo, r, mask)
+        ub = batch.acceleration(*two)
+        assert np.allclose(ua, ub[0], rtol=1e-7, atol=1e-7)

@@ -90,3 +90,29 @@ def test_straight_line_hits_an_obstacle_on_the_line() -> None:
     )
     assert res.outcome == "collision"
     assert res.collided_obstacle == 0
+
+
+@pytest.mark.parametrize("speed_law", [False, True])
+@pytest.mark.parametrize("p", [[100.0, 50.0, 20.0], [390.0, 10.0, 15.0]])
+def test_analytic_goal_field_jacobian_matches_central_differences(speed_law, p) -> None:
+    fp = FieldParams(walls=False, speed_law=speed_law, d_od_m=30.0)
+    vp = VehicleParams(a_max_m_s2=1e9)
+    goal = np.array([400.0, 0.0, 0.0])
+    ctrl = FieldController(fp, vp, goal)
+    e3 = np.zeros((0, 3))
+    pp = np.array(p)
+    v = np.array([12.0, -7.0, 3.0])
+    ctrl.acceleration(pp, v, e3, e3, np.zeros(0))  # first call: numerical, learns "not near"
+    u_analytic = ctrl.acceleration(pp, v, e3, e3, np.zeros(0))
+    h = ctrl.jacobian_step_m
+    dirn = v / np.linalg.norm(v)
+    jv = (
+        (
+            ctrl.desired_velocity(pp + h * dirn, v, e3, e3, np.zeros(0))
+            - ctrl.desired_velocity(pp - h * dirn, v, e3, e3, np.zeros(0))
+        )
+        * np.linalg.norm(v)
+        / (2 * h)
+    )
+    expected = vp.kp_1_s * (ctrl.desired_velocity(pp, v, e3, e3, np.zeros(0)) - v) + jv
+    assert np.allclose(u_analytic, expected, rtol=1e-4, atol=1e-4)
