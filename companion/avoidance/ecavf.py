@@ -179,7 +179,11 @@ def _field_single(
         dist = np.sqrt(np.einsum("ni,ni->n", d, d))
         rho1 = dist - r
         closing = np.maximum(np.einsum("ni,ni->n", d, vo - v) / np.maximum(dist, 1e-12), 0.0)
-        rho_all = np.minimum(rho0 + hor * closing, fp.rho_max_m) if hor > 0.0 else rho0
+        rho_all = (
+            np.minimum(rho0 + hor * closing, fp.rho_max_m)
+            if hor > 0.0
+            else np.full(closing.shape, rho0)
+        )
         if inflate:
             rho1e = np.maximum(rho1 - closing * closing / (2.0 * a_max), eps)
         else:
@@ -194,7 +198,7 @@ def _field_single(
             dl = d[idx].tolist()
             dsl = dist[idx].tolist()
             r1l = rho1e[idx].tolist()
-            rhl = rho_all[idx].tolist() if hor > 0.0 else [rho0] * idx.size
+            rhl = rho_all[idx].tolist()
             cl = c[idx].tolist()
             vol = vo[idx].tolist()
             for (dx, dy, dz), ds, r1, rh, (cx, cy, cz), (ox, oy, oz) in zip(
