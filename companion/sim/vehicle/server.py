@@ -391,8 +391,8 @@ class SimFleet:
         for i in range(count):
             h = home
             if spacing_m and i:
-                lat, lon, alt = home.ned_to_geodetic(0.0, i * spacing_m, 0.0)
-                h = GeoOrigin(float(lat), float(lon), float(alt))
+                lat, lon, _h = home.ned_to_geodetic(0.0, i * spacing_m, 0.0)
+                h = GeoOrigin(float(lat), float(lon), home.alt_amsl_m)
             v = VehicleSim(personality, h, self.clock, sysid=base_sysid + i, params=params)
             url = base.with_port(base.port + i if base.port else 0)
             self.servers.append(SimulatorServer(v, url, faults=faults, signing=signing))

@@ -4,6 +4,10 @@ Sources: reference/autopilot-and-ecosystem.md sections 1-3 and "Observed ArduCop
 behaviour" for the behaviour seen over MAVLink; everything that differs between PX4 and
 ArduCopter is asked from :mod:`companion.sim.vehicle.personality`.
 
+Local frame: NED metres about home like the autopilots' EKF: horizontal through the tangent
+plane of :class:`GeoOrigin` (pymap3d), vertical = home AMSL - down, so reported AMSL altitudes,
+mission altitudes and the ground model agree without the tangent plane's curvature drop.
+
 Physics (own design, the "double integrator with a velocity controller" of DESIGN.md section 5):
 position and velocity in local NED metres about home (the EKF origin, ground at ``down = 0``),
 a proportional velocity loop ``a = K_V (v_cmd - v)`` with the horizontal acceleration norm
@@ -207,6 +211,7 @@ class VehicleSim:
         sysid: int = 1,
         compid: int = 1,
         params: dict[str, float] | None = None,
+        ground_amsl: Callable[[float, float], float] | None = None,
     ) -> None:
         self.p: Personality = (
             make_personality(personality) if isinstance(personality, str) else personality
@@ -226,6 +231,8 @@ class VehicleSim:
                 raise ValueError(f"unknown {self.p.name} parameter {name!r}")
             self.params[name] = float(value)
         self.links: list[Link] = []
+        self._ground_amsl: Callable[[float, float], float] | None = None
+        self._ground_cache: dict[tuple[int, int], float] = {}
         self._t0 = self.clock.now_s()
         self._t = self._t0
         self.pos = np.zeros(3)
@@ -263,6 +270,45 @@ class VehicleSim:
             on_changed=self._mission_changed,
         )
         self._mission_changed(0)
+        if ground_amsl is not None:
+            self.set_ground(ground_amsl)
+
+    # ================================================================ ground model
+    def set_ground(self, ground_amsl: Callable[[float, float], float] | None) -> None:
+        """Use ``ground_amsl(lat_deg, lon_deg) -> AMSL metres`` as the ground (default: a flat
+        plane at the home altitude). The vehicle lands, stands and collides on it; ArduPilot
+        terrain frames 10/11 are flown above it. A vehicle on the ground moves onto it."""
+        self._ground_amsl = ground_amsl
+        self._ground_cache.clear()
+        if self.landed:
+            self.pos[2] = self.ground_down(float(self.pos[0]), float(self.pos[1]))
+            self.hold_ned = self.pos.copy()
+
+    def ground_down(self, north_m: float, east_m: float) -> float:
+        """NED down coordinate of the ground below (north, east); 0 for the flat default.
+
+        Bilinear between ground samples on a 1 m grid (cached), so the physics substeps stay
+        cheap and a bilinear terrain model is reproduced to well below a centimetre."""
+        if self._ground_amsl is None:
+            return 0.0
+        n0, e0 = math.floor(north_m), math.floor(east_m)
+        fn, fe = north_m - n0, east_m - e0
+        g00 = self._ground_sample(n0, e0)
+        g10 = self._ground_sample(n0 + 1, e0)
+        g01 = self._ground_sample(n0, e0 + 1)
+        g11 = self._ground_sample(n0 + 1, e0 + 1)
+        return (g00 * (1 - fn) + g10 * fn) * (1 - fe) + (g01 * (1 - fn) + g11 * fn) * fe
+
+    def _ground_sample(self, n: int, e: int) -> float:
+        down = self._ground_cache.get((n, e))
+        if down is None:
+            assert self._ground_amsl is not None
+            if len(self._ground_cache) > 200_000:
+                self._ground_cache.clear()
+            lat, lon, _alt = self.local_to_geodetic(float(n), float(e), 0.0)
+            down = self.home.alt_amsl_m - float(self._ground_amsl(lat, lon))
+            self._ground_cache[(n, e)] = down
+        return down
 
     # ================================================================ public views
     @property
@@ -455,9 +501,10 @@ class VehicleSim:
         a = self.p.xy_accel_m_s2(self.params)
         v = self.vel
         sp = self.pos + np.array([v[0], v[1], 0.0]) * (math.hypot(v[0], v[1]) / (2.0 * a))
-        sp[2] = min(self.pos[2] + v[2] * abs(v[2]) / (2.0 * A_Z_MAX), 0.0)
+        ground = self.ground_down(float(sp[0]), float(sp[1]))
+        sp[2] = min(self.pos[2] + v[2] * abs(v[2]) / (2.0 * A_Z_MAX), ground)
         if self.landed:
-            sp[2] = 0.0
+            sp[2] = self.pos[2]
         return sp
 
     def _takeoff_cmd(self, on_done: Callable[[], None]) -> np.ndarray:
@@ -476,7 +523,7 @@ class VehicleSim:
     def _land_cmd(self, xy: np.ndarray) -> np.ndarray:
         if self.landed:
             return np.zeros(3)
-        agl = -float(self.pos[2])
+        agl = self.ground_down(float(self.pos[0]), float(self.pos[1])) - float(self.pos[2])
         d_xy = float(math.hypot(xy[0] - self.pos[0], xy[1] - self.pos[1]))
         cmd = self._goto(np.array([xy[0], xy[1], self.pos[2]]), self._cruise())
         if d_xy < 1.0:
@@ -534,16 +581,20 @@ class VehicleSim:
     def _item_target(self, item: MissionItem) -> np.ndarray:
         """NED target of a positional item (lat/lon 0 = current position)."""
         if item.frame in GLOBAL_FRAMES:
-            # 0/5 AMSL; 3/6 relative to home; terrain 10/11 (ArduPilot only): no terrain data
-            # in the simulator, so treated as relative to home.
-            amsl = item.z if item.frame in (0, 5) else self.home.alt_amsl_m + item.z
+            # 0/5 AMSL; 3/6 relative to home; terrain 10/11 (ArduPilot only): above the ground
+            # model at the item (set_ground), or relative to home without one (no terrain data).
+            if item.frame in (0, 5):
+                amsl = item.z
+            elif item.frame in (10, 11) and self._ground_amsl is not None:
+                amsl = self._ground_amsl(item.lat_deg, item.lon_deg) + item.z
+            else:
+                amsl = self.home.alt_amsl_m + item.z
             if item.x == 0 and item.y == 0:
                 n, e = float(self.pos[0]), float(self.pos[1])
                 d = self.home.alt_amsl_m - amsl
             else:
-                nn, ee, dd = self.home.geodetic_to_ned(item.lat_deg, item.lon_deg, amsl)
-                n, e, d = float(nn), float(ee), float(dd)
-            return np.array([n, e, min(d, 0.0)])
+                n, e, d = self.geodetic_to_local(item.lat_deg, item.lon_deg, amsl)
+            return np.array([n, e, min(d, self.ground_down(n, e))])
         if item.frame in (1, 7):
             return np.array([item.x / 1e4, item.y / 1e4, item.z])
         return self.pos.copy()
@@ -640,7 +691,7 @@ class VehicleSim:
 
     def _advance(self) -> None:
         items = self.mission_store.mission
-        self.hold_ned = self.pos.copy() if not self.landed else np.array([*self.pos[:2], 0.0])
+        self.hold_ned = self.pos.copy()
         self._mexec.phase = "start"
         self._mexec.reach_t_s = None
         if self.mission_current + 1 < len(items):
@@ -705,8 +756,9 @@ class VehicleSim:
         self.acc = a
         self.vel = self.vel + a * dt
         self.pos = self.pos + self.vel * dt
-        if self.pos[2] >= 0.0:
-            self.pos[2] = 0.0
+        ground = self.ground_down(float(self.pos[0]), float(self.pos[1]))
+        if self.pos[2] >= ground:
+            self.pos[2] = ground
             if self.vel[2] >= -0.05:
                 touched = not self.landed
                 self.landed = True
@@ -715,7 +767,7 @@ class VehicleSim:
                     self._landing_disarm = True
                     self._ground_since = self._t
                     if self._takeoff_target_down is None:
-                        self.hold_ned = np.array([self.pos[0], self.pos[1], 0.0])
+                        self.hold_ned = self.pos.copy()
         self._update_attitude(dt)
 
     def _update_attitude(self, dt: float) -> None:
@@ -916,7 +968,7 @@ class VehicleSim:
         pos = None
         if (mask & 0b111) == 0:
             amsl = msg.alt if frame in (0, 5) else self.home.alt_amsl_m + msg.alt
-            n, e, d = self.home.geodetic_to_ned(msg.lat_int / 1e7, msg.lon_int / 1e7, amsl)
+            n, e, d = self.geodetic_to_local(msg.lat_int / 1e7, msg.lon_int / 1e7, amsl)
             pos = np.array([float(n), float(e), min(float(d), 0.0)])
         vel = np.array([msg.vx, msg.vy, msg.vz], float) if (mask & 0b111000) == 0 else None
         yaw = None if mask & 1024 else float(msg.yaw)
@@ -1088,7 +1140,7 @@ class VehicleSim:
                 lat, lon = lat / 1e7, lon / 1e7
             amsl = alt if frame_alt in (None, 0, 5) else self.home.alt_amsl_m + alt
             self._set_mode(self.p.hold_mode)
-            n, e, d = self.home.geodetic_to_ned(lat, lon, amsl)
+            n, e, d = self.geodetic_to_local(lat, lon, amsl)
             self.hold_ned = np.array([float(n), float(e), min(float(d), 0.0)])
             if a[0] > 0:
                 self._speed_override = float(a[0])
@@ -1165,8 +1217,23 @@ class VehicleSim:
         )  # fmt: skip
 
     def _geodetic(self) -> tuple[float, float, float]:
-        lat, lon, alt = self.home.ned_to_geodetic(self.pos[0], self.pos[1], self.pos[2])
-        return float(lat), float(lon), float(alt)
+        return self.local_to_geodetic(float(self.pos[0]), float(self.pos[1]), float(self.pos[2]))
+
+    def local_to_geodetic(
+        self, north_m: float, east_m: float, down_m: float
+    ) -> tuple[float, float, float]:
+        """Local NED -> (lat_deg, lon_deg, alt_amsl_m) the way an autopilot's EKF does it:
+        horizontal through the tangent plane at home (GeoOrigin), altitude = home - down
+        (no curvature drop, which is 0.6 m at 2.8 km on the tangent plane)."""
+        lat, lon, _h = self.home.ned_to_geodetic(north_m, east_m, 0.0)
+        return float(lat), float(lon), self.home.alt_amsl_m - down_m
+
+    def geodetic_to_local(
+        self, lat_deg: float, lon_deg: float, alt_amsl_m: float
+    ) -> tuple[float, float, float]:
+        """Inverse of :meth:`local_to_geodetic`."""
+        n, e, _d = self.home.geodetic_to_ned(lat_deg, lon_deg, self.home.alt_amsl_m)
+        return float(n), float(e), self.home.alt_amsl_m - alt_amsl_m
 
     def _message(self, msg_id: int) -> Any:
         cached = self._cache.get(msg_id)

@@ -117,3 +117,41 @@ def test_velocity_and_acceleration_limits() -> None:
         prev = h.v.vel.copy()
     assert max(speeds) <= 12.0 + 1e-6 and speeds[-1] > 11.5  # MPC_XY_VEL_MAX
     assert max(accels) <= 5.0 + 1e-6  # MPC_ACC_HOR_MAX
+
+
+def test_ground_model_landing_on_a_hill_and_terrain_frames() -> None:
+    from simvehicle_harness import HOME
+
+    def ground(lat_deg: float, lon_deg: float) -> float:  # a 40 m plateau north of 50 m
+        n, _e, _d = HOME.geodetic_to_ned(lat_deg, lon_deg, HOME.alt_amsl_m)
+        return HOME.alt_amsl_m + (40.0 if float(n) > 50.0 else 0.0)
+
+    h = Harness("ardupilot")
+    h.v.set_ground(ground)
+    assert h.v.ground_down(100.0, 0.0) == -40.0 and h.v.ground_down(0.0, 0.0) == 0.0
+    items = [wp(0, 0, 0, 0, frame=0), wp(1, 0, 0, 60, command=22),
+             wp(2, 100, 0, 20, frame=10),  # 20 m above the plateau = 60 m above home
+             wp(3, 100, 0, 0, command=21)]  # fmt: skip
+    assert h.upload(items) == 0
+    h.set_mode_apm(4)
+    h.command(ARM, 1)
+    h.command(M.MAV_CMD_MISSION_START)
+    h.run_until(lambda: 2 in h.v.reached, 150)
+    assert abs(h.v.state.rel_alt_m - 60.0) < 1.0
+    h.run_until(lambda: h.v.state.landed, 150)
+    assert abs(h.v.state.rel_alt_m - 40.0) < 0.05  # stands on the plateau
+    h.run_until(lambda: not h.v.state.armed, 5)
+
+
+def test_altitudes_are_vertical_not_tangent_plane() -> None:
+    # Like an autopilot EKF: AMSL = home - down even 3 km away (the tangent plane drops 0.7 m).
+    h = Harness("px4")
+    lat, lon, amsl = h.v.local_to_geodetic(3000.0, 0.0, -30.0)
+    assert amsl == 488.0 + 30.0
+    n, e, d = h.v.geodetic_to_local(lat, lon, amsl)
+    assert abs(n - 3000.0) < 1e-6 and abs(e) < 1e-6 and abs(d + 30.0) < 1e-9
+    h.v.pos[:] = [3000.0, 0.0, -30.0]
+    h.v.landed = False
+    h.advance(0.3)
+    gpi = h.take("GLOBAL_POSITION_INT")[-1]
+    assert abs(gpi.alt - (h.v.home.alt_amsl_m - h.v.pos[2]) * 1000) <= 1
