@@ -154,4 +154,6 @@ def test_altitudes_are_vertical_not_tangent_plane() -> None:
     h.v.landed = False
     h.advance(0.3)
     gpi = h.take("GLOBAL_POSITION_INT")[-1]
-    assert abs(gpi.alt - (h.v.home.alt_amsl_m - h.v.pos[2]) * 1000) <= 1
+    assert abs(gpi.alt - gpi.relative_alt - 488000) <= 1  # AMSL - relative = home, 3 km away
+    lat_now = h.v.local_to_geodetic(*h.v.pos)[0]
+    assert abs(gpi.lat / 1e7 - lat_now) < 1e-4
