@@ -806,7 +806,11 @@ class MavLink:
         plist = list(params)
         with self.subscribe(
             "COMMAND_ACK",
-            lambda m: m.command == command and m.get_srcSystem() == self.target_system,
+            lambda m: (
+                m.command == command
+                and m.get_srcSystem() == self.target_system
+                and getattr(m, "target_system", 0) in (0, self.config.system_id)
+            ),
             maxsize=16,
         ) as sub:
             for attempt in range(retries + 1):

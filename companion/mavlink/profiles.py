@@ -202,7 +202,7 @@ class AutopilotProfile:
             if home_amsl_m is None:
                 raise LinkError("PX4 takeoff needs the home altitude (no HOME_POSITION yet)")
             return TakeoffCommand(
-                None, (-1.0, 0.0, 0.0, nan, nan, nan, float(home_amsl_m + alt_rel_m))
+                None, (0.0, 0.0, 0.0, nan, nan, nan, float(home_amsl_m + alt_rel_m))
             )
         return TakeoffCommand(self.takeoff_mode, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(alt_rel_m)))
 
