@@ -145,6 +145,9 @@ async def test_producer_stall_zero_velocity_then_hold(sitl: Sitl) -> None:
             assert v.mode == "AUTO.LOITER"
         else:
             assert v.mode == "GUIDED"  # GUIDED position hold
+        await v.clock.sleep(3.0)
+        vel = v.telemetry.velocity_ned_m_s
+        assert vel is not None and math.hypot(vel[0], vel[1]) < 0.5  # really holding
         await v.stop_offboard(hold=False)
         await v.land()
         await v.wait_landed(timeout_s=120.0)
