@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import sys
@@ -82,6 +83,14 @@ def main(argv: list[str] | None = None) -> int:
         },
         "results": {},
     }
+    # machine-speed calibration: the same figures on another (or a less loaded) machine scale
+    # roughly with these two
+    arr = np.ones((30, 3))
+    out["calibration"] = {
+        "numpy_add_30x3_us": _time(lambda: arr + arr, 20000)["median_us"],
+        "python_100_sqrt_us": _time(lambda: [math.sqrt(i) for i in range(100)], 5000)["median_us"],
+    }
+    print("calibration:", out["calibration"])
     for m in args.methods.split(","):
         fp = P.methods[m].field
         ctrl = FieldController(fp, P.vehicle, goal, box_min_m=bmin, box_max_m=bmax)
