@@ -629,9 +629,9 @@ class VehicleSim:
         if cmd_id in (16, 17, 18, 19, 21, 31):
             if ex.phase == "start":
                 ex.target_ned = self._item_target(item)
-                ex.phase = (
-                    "climb" if (self.landed or -self.pos[2] < 1.0) and cmd_id != 21 else "cruise"
-                )
+                agl = self.ground_down(float(self.pos[0]), float(self.pos[1])) - self.pos[2]
+                low = self.landed or agl < 1.0
+                ex.phase = "climb" if low and cmd_id != 21 else "cruise"
             tgt = ex.target_ned
             assert tgt is not None
             if ex.phase == "climb":  # PX4: take off to the first waypoint's altitude first
