@@ -67,7 +67,12 @@ async def set_mode(
 
 
 async def set_mission_current(
-    link: MavLink, seq: int, *, timeout_s: float = 3.0, ack_timeout_s: float = 1.0
+    link: MavLink,
+    seq: int,
+    *,
+    timeout_s: float = 3.0,
+    ack_timeout_s: float = 1.0,
+    command: int = M.MAV_CMD_DO_SET_MISSION_CURRENT,
 ) -> None:
     """Make ``seq`` the current mission item; confirmed by MISSION_CURRENT.
 
@@ -81,7 +86,7 @@ async def set_mission_current(
     ) as sub:
         try:
             await link.command(
-                M.MAV_CMD_DO_SET_MISSION_CURRENT,
+                command,
                 [float(seq), 0.0],
                 timeout_s=ack_timeout_s,
             )

@@ -144,6 +144,8 @@ class AutopilotProfile:
     mission_start_from_ground: bool
     #: MISSION_CURRENT reached "done" semantics: PX4 disarms/holds, ArduPilot hovers in AUTO
     keeps_flying_after_mission: bool
+    #: command that makes an item current before resuming (both: DO_SET_MISSION_CURRENT 224)
+    set_current_command: int = M.MAV_CMD_DO_SET_MISSION_CURRENT
     extra: dict[str, float] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ modes

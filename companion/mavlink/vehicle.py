@@ -377,7 +377,11 @@ class Vehicle:
         """DO_SET_MISSION_CURRENT(seq) then AUTO / AUTO.MISSION, confirmed by HEARTBEAT and
         MISSION_CURRENT; the setpoint stream (if any) stops after the switch."""
         await set_mission_current(
-            self.link, seq, timeout_s=timeout_s, ack_timeout_s=self.command_timeout_s
+            self.link,
+            seq,
+            timeout_s=timeout_s,
+            ack_timeout_s=self.command_timeout_s,
+            command=self.profile.set_current_command,
         )
         await self.set_mode(self.profile.mission_mode, timeout_s=timeout_s)
         if self.streamer is not None:
