@@ -1,10 +1,10 @@
 """Shared helpers of the exporters: planner ENU (x, y) + AMSL z -> WGS84, JSON-safe values.
 
 Latitude and longitude come from the world's :class:`~companion.geo.frames.GeoOrigin`
-(``up = z_amsl - origin.alt_amsl_m``, pymap3d tangent plane); the altitude written to every
-export is the planner's own AMSL z, not pymap3d's output, so terrain clearances computed by
-the planner survive the export unchanged (the tangent plane's drop below the ellipsoid is
-~0.8 m at 3 km, reference/autopilot-and-ecosystem.md section 7).
+(:meth:`~companion.geo.frames.GeoOrigin.local_to_geodetic`: the tangent plane at the origin's
+altitude); the altitude written to every export is the planner's own AMSL z, so terrain
+clearances computed by the planner survive the export unchanged (the tangent plane's drop
+below the ellipsoid is ~0.8 m at 3 km, reference/autopilot-and-ecosystem.md section 7).
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ def as_points(points: npt.ArrayLike, name: str = "points") -> FloatArray:
 def enu_amsl_to_lla(origin: GeoOrigin, points: npt.ArrayLike) -> FloatArray:
     """(N, 3) ENU x, y + AMSL z -> (N, 3) [lat_deg, lon_deg, alt_amsl_m]."""
     p = as_points(points)
-    lat, lon, _ = origin.enu_to_geodetic(p[:, 0], p[:, 1], p[:, 2] - origin.alt_amsl_m)
-    return np.column_stack([np.atleast_1d(lat), np.atleast_1d(lon), p[:, 2]])
+    lat, lon, alt = origin.local_to_geodetic(p[:, 0], p[:, 1], p[:, 2])
+    return np.column_stack([np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(alt)])
 
 
 def json_safe(obj: Any) -> Any:

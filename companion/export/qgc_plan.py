@@ -210,7 +210,7 @@ class QgcPlan:
         if any(f != FRAME_GLOBAL for f in self.frames):
             raise CompanionError("plan has waypoints in non-AMSL frames; cannot convert")
         w = self.waypoints_lla
-        e, n, _ = origin.geodetic_to_enu(w[:, 0], w[:, 1], w[:, 2])
+        e, n, _ = origin.geodetic_to_local(w[:, 0], w[:, 1], w[:, 2])
         return np.column_stack([np.atleast_1d(e), np.atleast_1d(n), w[:, 2]])
 
 

@@ -2,8 +2,10 @@
 
 The planner works in a local ENU frame in metres whose origin is a world's geodetic origin
 (lat, lon, AMSL altitude); MAVLink local positions are NED about the autopilot's EKF origin.
-Conversions use pymap3d's tangent-plane transforms on the WGS84 ellipsoid. Altitudes are AMSL
-throughout (the DEM and MAVLink ``GLOBAL_POSITION_INT.alt`` are both MSL); feeding AMSL into
+Conversions use pymap3d's tangent-plane transforms on the WGS84 ellipsoid. The planner's
+frame is ENU east/north with z = AMSL *altitude* (:meth:`GeoOrigin.local_to_geodetic` /
+:meth:`GeoOrigin.geodetic_to_local`); the pure ENU/NED methods are the tangent plane. Altitudes
+are AMSL throughout (the DEM and MAVLink ``GLOBAL_POSITION_INT.alt`` are both MSL); feeding AMSL into
 pymap3d's ellipsoidal ``h`` for both the point and the origin gives a ~1e-5 relative scale
 error, negligible at km scale (reference/autopilot-and-ecosystem.md section 7).
 """
@@ -56,6 +58,41 @@ class GeoOrigin:
             self.alt_amsl_m,
         )
         return np.asarray(e, float), np.asarray(n, float), np.asarray(u, float)
+
+    def local_to_geodetic(
+        self, east_m: npt.ArrayLike, north_m: npt.ArrayLike, alt_amsl_m: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Planner frame (ENU east/north metres, z = AMSL altitude) -> (lat, lon, alt_amsl_m).
+
+        The planner's z is an *altitude*, not the tangent plane's up: lat/lon come from the
+        tangent plane at the origin's altitude and the altitude is passed through unchanged.
+        (Feeding AMSL into the tangent plane's up would add the Earth's curvature drop,
+        d^2 / 2R = 1.3 m at 4 km, to every altitude.) Autopilots treat local z the same way.
+        """
+        e = np.asarray(east_m, float)
+        n = np.asarray(north_m, float)
+        lat, lon, _ = pymap3d.enu2geodetic(
+            e, n, np.zeros_like(e), self.lat_deg, self.lon_deg, self.alt_amsl_m
+        )
+        alt = np.asarray(alt_amsl_m, float) + np.zeros_like(e)
+        return np.asarray(lat, float), np.asarray(lon, float), alt
+
+    def geodetic_to_local(
+        self, lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike, alt_amsl_m: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(lat, lon, alt_amsl_m) -> planner frame (east, north metres, z = AMSL altitude);
+        the inverse of :meth:`local_to_geodetic`."""
+        lat = np.asarray(lat_deg, float)
+        e, n, _ = pymap3d.geodetic2enu(
+            lat,
+            np.asarray(lon_deg, float),
+            np.full_like(lat, self.alt_amsl_m),
+            self.lat_deg,
+            self.lon_deg,
+            self.alt_amsl_m,
+        )
+        alt = np.asarray(alt_amsl_m, float) + np.zeros_like(lat)
+        return np.asarray(e, float), np.asarray(n, float), alt
 
     def ned_to_geodetic(
         self, north_m: npt.ArrayLike, east_m: npt.ArrayLike, down_m: npt.ArrayLike

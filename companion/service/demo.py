@@ -69,6 +69,7 @@ class DemoConfig:
     method: str | None = None
     timeout_s: float = 600.0
     plot: bool = True
+    replan_during_avoidance: bool = False
     progress: Callable[[str], None] | None = None
     sensor: SensorParams = field(default_factory=SensorParams)
 
@@ -104,12 +105,12 @@ async def run_demo(cfg: DemoConfig) -> dict[str, Any]:
 
     x0, y0 = float(sc.start_agl[0]), float(sc.start_agl[1])
     ground0 = float(world.terrain.height_m(x0, y0))
-    lat, lon, _ = world.origin.enu_to_geodetic(x0, y0, ground0)
+    lat, lon, _ = world.origin.local_to_geodetic(x0, y0, ground0)
     home = GeoOrigin(float(lat), float(lon), ground0)
     clock = ScaledClock(cfg.speedup)
 
     def ground_amsl(lat_deg: float, lon_deg: float) -> float:
-        e, n, _u = world.origin.geodetic_to_enu(lat_deg, lon_deg, 0.0)
+        e, n, _u = world.origin.geodetic_to_local(lat_deg, lon_deg, 0.0)
         return float(world.terrain.height_m(float(e), float(n)))
 
     sim = VehicleSim(cfg.autopilot, home, clock)
@@ -147,6 +148,11 @@ async def run_demo(cfg: DemoConfig) -> dict[str, Any]:
         sensor = SimulatedSensor(oworld, svc_bus, params.vehicle_id, clock, cfg.sensor, rng)
         svc_task = asyncio.create_task(service.run(), name="demo-service")
         sensor_task = asyncio.create_task(sensor.run(), name="demo-sensor")
+        replan_task = (
+            asyncio.create_task(_background_replan(service, summary), name="demo-replan")
+            if cfg.replan_during_avoidance
+            else None
+        )
         monitor_task = asyncio.create_task(
             _monitor(sim, world, oworld, clock, truth), name="demo-truth"
         )
@@ -192,7 +198,9 @@ async def run_demo(cfg: DemoConfig) -> dict[str, Any]:
             service.stop("demo finished")
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(svc_task, 15.0)
-            for t in (sensor_task, monitor_task):
+            for t in (sensor_task, monitor_task, replan_task):
+                if t is None:
+                    continue
                 t.cancel()
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
@@ -256,6 +264,29 @@ async def _buses(
     return svc, gcs
 
 
+async def _background_replan(service: CompanionService, summary: dict[str, Any]) -> None:
+    """At the first avoidance episode, run a full-size global plan in the planner worker
+    while the setpoints stream (the jitter figure of the service benchmark)."""
+    from companion.service.planning_job import PlanJob
+
+    while service.sm.state != ServiceState.AVOIDING:
+        await asyncio.sleep(0.01)
+    t0 = time.perf_counter()
+    job = PlanJob(
+        world=service.world.source or service.world.name,
+        scenario="table4-2",
+        algorithm="aspso",
+        seed=99,
+    )
+    outcome = await service._plan(job)
+    summary["background_replan"] = {
+        "ok": outcome.ok,
+        "wall_s": round(time.perf_counter() - t0, 3),
+        "during_episode": 1,
+        "plan_time_s": outcome.plan_time_s,
+    }
+
+
 async def _wait(pred: Callable[[], bool], timeout_wall_s: float) -> bool:
     deadline = time.monotonic() + timeout_wall_s
     while not pred():
@@ -300,7 +331,7 @@ async def _monitor(
     while True:
         await clock.sleep(0.1)
         st = sim.state
-        e, n, u = world.origin.geodetic_to_enu(st.lat_deg, st.lon_deg, st.alt_amsl_m)
+        e, n, u = world.origin.geodetic_to_local(st.lat_deg, st.lon_deg, st.alt_amsl_m)
         p = np.array([float(e), float(n), float(u)])
         t = clock.now_s()
         ground = float(world.terrain.height_m(p[0], p[1]))

@@ -333,7 +333,7 @@ class CompanionService:
         t = self.vehicle.telemetry
         if t.lat_deg is None or t.alt_amsl_m is None:
             return None
-        e, n, u = self.world.origin.geodetic_to_enu(t.lat_deg, t.lon_deg, t.alt_amsl_m)
+        e, n, u = self.world.origin.geodetic_to_local(t.lat_deg, t.lon_deg, t.alt_amsl_m)
         p = np.array([float(e), float(n), float(u)])
         v = ned_to_enu(t.velocity_ned_m_s) if t.velocity_ned_m_s is not None else np.zeros(3)
         return p, np.asarray(v, float)
@@ -421,7 +421,7 @@ class CompanionService:
         if isinstance(goal, GoalEnu):
             user = (float(goal.x_m), float(goal.y_m))
         elif isinstance(goal, GoalLatLon):
-            e, n, _ = self.world.origin.geodetic_to_enu(goal.lat_deg, goal.lon_deg, 0.0)
+            e, n, _ = self.world.origin.geodetic_to_local(goal.lat_deg, goal.lon_deg, 0.0)
             user = (float(e), float(n))
         else:  # pragma: no cover - the schema's union is closed
             raise CompanionError(f"unsupported goal {goal!r}")
@@ -537,7 +537,7 @@ class CompanionService:
         self._to(S.UPLOADING, "plan accepted")
         home = await v.get_home()
         wps = np.asarray(outcome.waypoints_amsl, float)
-        lat, lon, alt = self.world.origin.enu_to_geodetic(wps[:, 0], wps[:, 1], wps[:, 2])
+        lat, lon, alt = self.world.origin.local_to_geodetic(wps[:, 0], wps[:, 1], wps[:, 2])
         geo = [(float(a), float(b), float(c)) for a, b, c in zip(lat, lon, alt, strict=True)]
         items = v.encode_path(
             geo,
@@ -640,13 +640,21 @@ class CompanionService:
             if a.any:
                 threat_ids = [i for i, th in zip(ids, a.threatening, strict=True) if th]
                 self._to(S.AVOIDING, f"threat from {', '.join(threat_ids)}")
-                self._avoid_task = asyncio.create_task(self._avoid(threat_ids), name="svc-avoid")
+                rep = self.tracks.report
+                detect_s = (
+                    rep.stamp_s - (self.clock.utc_s() - self.clock.now_s())
+                    if rep is not None
+                    else self.clock.now_s()
+                )
+                self._avoid_task = asyncio.create_task(
+                    self._avoid(threat_ids, detect_s), name="svc-avoid"
+                )
 
     def _track_terrain(self, p: FloatArray) -> None:
         ground = float(self.world.terrain.height_m(p[0], p[1]))
         self.min_terrain_clearance_m = min(self.min_terrain_clearance_m, p[2] - ground)
 
-    async def _avoid(self, threat_ids: list[str]) -> None:
+    async def _avoid(self, threat_ids: list[str], detect_s: float) -> None:
         """One avoidance episode: offboard / GUIDED ECAVF velocities until clear, then resume."""
         from companion.mavlink.offboard import StreamerConfig
 
@@ -695,6 +703,7 @@ class CompanionService:
                     break
                 await self.clock.sleep(period)
             episode.update(end_s=self.clock.now_s(), min_clearance_m=_finite(min_clear))
+            episode.update(_stream_figures(streamer, detect_s))
             self._to(S.RESUMING, "clear of every threat")
             pos = self._position_enu()
             assert pos is not None
@@ -949,6 +958,26 @@ class CompanionService:
                 await asyncio.wait_for(self._status_dirty.wait(), self.clock.to_wall_s(period))
             self._status_dirty.clear()
             await self._publish_status_now()
+
+
+def _stream_figures(streamer: Any, detect_s: float) -> dict[str, Any]:
+    """Latency from the detection (report stamp) to the first setpoint on the wire, and the
+    setpoint periods of the episode (simulated seconds; divide by the speedup for wall)."""
+    times = np.asarray(list(getattr(streamer, "send_times_s", [])), float)
+    if times.size == 0:
+        return {}
+    out: dict[str, Any] = {
+        "first_setpoint_latency_s": float(times[0] - detect_s),
+        "setpoints": int(times.size),
+    }
+    if times.size > 2:
+        d = np.diff(times)
+        out.update(
+            setpoint_period_p50_s=float(np.percentile(d, 50)),
+            setpoint_period_p99_s=float(np.percentile(d, 99)),
+            setpoint_period_max_s=float(d.max()),
+        )
+    return out
 
 
 def _vec(a: npt.ArrayLike) -> tuple[float, float, float]:

@@ -46,7 +46,7 @@ def test_feature_collection_roles_and_altitudes(tmp_path):
     assert line["properties"]["agl_m"] == [150, 160, 200]
     for pos, p in zip(line["geometry"]["coordinates"], curve, strict=True):
         assert len(pos) == 2  # [lon, lat]; AMSL lives in the properties
-        lat, lon, _ = pymap3d.enu2geodetic(p[0], p[1], p[2] - 400.0, 47.0, 8.0, 400.0)
+        lat, lon, _ = pymap3d.enu2geodetic(p[0], p[1], 0.0, 47.0, 8.0, 400.0)
         assert pos == pytest.approx([lon, lat], abs=1e-7)
     u = doc["features"][-1]
     assert u["geometry"]["type"] == "Point"

@@ -28,7 +28,8 @@ def test_structure_px4_rtl(tmp_path):
     m = doc["mission"]
     assert m["version"] == 2 and m["firmwareType"] == 12 and m["vehicleType"] == 2
     assert m["globalPlanAltitudeMode"] == 2
-    lat, lon, _ = pymap3d.enu2geodetic(10.0, 20.0, 500.0 - 488.0, *vars_origin())
+    # planner frame: horizontal position from the tangent plane at the origin's altitude
+    lat, lon, _ = pymap3d.enu2geodetic(10.0, 20.0, 0.0, *vars_origin())
     assert m["plannedHomePosition"] == pytest.approx([lat, lon, 500.0])
     items = m["items"]
     assert [i["command"] for i in items] == [22, 16, 16, 16, 20]
@@ -67,7 +68,7 @@ def test_round_trip_through_reader_and_pymap3d(tmp_path):
     assert [i.command for i in plan.items] == [22, 16, 16, 16, 20]
     assert plan.frames == (0, 0, 0, 0)
     e, n, _ = pymap3d.geodetic2enu(
-        plan.waypoints_lla[:, 0], plan.waypoints_lla[:, 1], plan.waypoints_lla[:, 2], *vars_origin()
+        plan.waypoints_lla[:, 0], plan.waypoints_lla[:, 1], ORIGIN.alt_amsl_m, *vars_origin()
     )
     np.testing.assert_allclose(np.column_stack([e, n]), WPS[:, :2], atol=1e-3)
     np.testing.assert_allclose(plan.waypoints_lla[:, 2], WPS[:, 2], atol=1e-3)

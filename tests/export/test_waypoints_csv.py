@@ -32,7 +32,7 @@ def test_columns_and_values(tmp_path):
     np.testing.assert_array_equal(rows[:, 0], [0, 1, 2])
     np.testing.assert_allclose(rows[:, 1:4], wps, atol=1e-3)
     np.testing.assert_allclose(rows[:, 4], wps[:, 2] - terrain(wps[:, 0], wps[:, 1]), atol=1e-3)
-    lat, lon, _ = pymap3d.enu2geodetic(wps[:, 0], wps[:, 1], wps[:, 2] - 50.0, -33.5, 151.2, 50.0)
+    lat, lon, _ = pymap3d.enu2geodetic(wps[:, 0], wps[:, 1], 0.0 * wps[:, 2], -33.5, 151.2, 50.0)
     np.testing.assert_allclose(rows[:, 5], lat, atol=1e-8)
     np.testing.assert_allclose(rows[:, 6], lon, atol=1e-8)
 

@@ -1,0 +1,36 @@
+import numpy as np
+import pymap3d
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.geo.frames import GeoOrigin, enu_to_ned, ned_to_enu
+
+O = GeoOrigin(-10.5, 105.6, 50.0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-5000, 5000), st.floats(-5000, 5000), st.floats(-100, 2000))
+def test_local_round_trip_keeps_altitude(e, n, alt):
+    lat, lon, a = O.local_to_geodetic(e, n, alt)
+    assert float(a) == alt  # altitude passes through: no curvature drop added
+    e2, n2, a2 = O.geodetic_to_local(lat, lon, a)
+    assert float(e2) == pytest.approx(e, abs=1e-4)  # 0.1 mm over 5 km
+    assert float(n2) == pytest.approx(n, abs=1e-4)
+    assert float(a2) == alt
+
+
+def test_local_frame_is_vertical_where_the_tangent_plane_is_not():
+    # a vertical column in the planner frame is a plumb line: same lat/lon at every altitude
+    lat0, lon0, _ = O.local_to_geodetic(4000.0, 0.0, 0.0)
+    lat1, lon1, _ = O.local_to_geodetic(4000.0, 0.0, 1000.0)
+    assert (float(lat0), float(lon0)) == (float(lat1), float(lon1))
+    # the pure tangent plane at 4 km lies 1.3 m above the ellipsoid: z=0 there is not AMSL 50
+    _, _, h = pymap3d.enu2geodetic(4000.0, 0.0, 0.0, O.lat_deg, O.lon_deg, O.alt_amsl_m)
+    assert h - O.alt_amsl_m == pytest.approx(4000.0**2 / (2 * 6.378e6), rel=0.02)
+
+
+def test_enu_ned_swap_is_an_involution():
+    v = np.array([[1.0, 2.0, 3.0], [-4.0, 5.0, -6.0]])
+    assert enu_to_ned(v).tolist() == [[2.0, 1.0, -3.0], [5.0, -4.0, 6.0]]
+    np.testing.assert_array_equal(ned_to_enu(enu_to_ned(v)), v)
