@@ -4,10 +4,10 @@ The planner works in a local ENU frame in metres whose origin is a world's geode
 (lat, lon, AMSL altitude); MAVLink local positions are NED about the autopilot's EKF origin.
 Conversions use pymap3d's tangent-plane transforms on the WGS84 ellipsoid. The planner's
 frame is ENU east/north with z = AMSL *altitude* (:meth:`GeoOrigin.local_to_geodetic` /
-:meth:`GeoOrigin.geodetic_to_local`); the pure ENU/NED methods are the tangent plane. Altitudes
-are AMSL throughout (the DEM and MAVLink ``GLOBAL_POSITION_INT.alt`` are both MSL); feeding AMSL into
-pymap3d's ellipsoidal ``h`` for both the point and the origin gives a ~1e-5 relative scale
-error, negligible at km scale (reference/autopilot-and-ecosystem.md section 7).
+:meth:`GeoOrigin.geodetic_to_local`); the pure ENU/NED methods are the tangent plane.
+Altitudes are AMSL throughout (the DEM and MAVLink ``GLOBAL_POSITION_INT.alt`` are both MSL);
+feeding AMSL into pymap3d's ellipsoidal ``h`` for both the point and the origin gives a ~1e-5
+relative scale error, negligible at km scale (reference/autopilot-and-ecosystem.md section 7).
 """
 
 from __future__ import annotations
