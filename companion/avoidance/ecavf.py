@@ -177,34 +177,25 @@ def _field_single(
     if c.shape[0]:
         d = p - c
         dist = np.sqrt(np.einsum("ni,ni->n", d, d))
-        rho1 = dist - r
-        closing = np.maximum(np.einsum("ni,ni->n", d, vo - v) / np.maximum(dist, 1e-12), 0.0)
-        rho_all = (
-            np.minimum(rho0 + hor * closing, fp.rho_max_m)
-            if hor > 0.0
-            else np.full(closing.shape, rho0)
-        )
-        if inflate:
-            rho1e = np.maximum(rho1 - closing * closing / (2.0 * a_max), eps)
+        closing = np.einsum("ni,ni->n", d, vo - v) / np.maximum(dist, 1e-12)
+        np.maximum(closing, 0.0, out=closing)
+        rho1e = dist - r - closing * closing * (0.5 / a_max) if inflate else dist - r
+        if hor > 0.0:
+            slack = rho1e - np.minimum(rho0 + hor * closing, fp.rho_max_m)
         else:
-            rho1e = np.maximum(rho1, eps)
-        slack = rho1e - rho_all
+            slack = rho1e - rho0
         if mask is not None:
-            slack = np.where(mask, slack, np.inf)
-        band = slack < 0.0
+            slack[~mask] = np.inf
+        idx = np.flatnonzero(slack < 0.0)
         near = bool(slack.min() < near_margin)
-        idx = np.flatnonzero(band)
         if idx.size:
-            dl = d[idx].tolist()
-            dsl = dist[idx].tolist()
-            r1l = rho1e[idx].tolist()
-            rhl = rho_all[idx].tolist()
-            cl = c[idx].tolist()
-            vol = vo[idx].tolist()
-            for (dx, dy, dz), ds, r1, rh, (cx, cy, cz), (ox, oy, oz) in zip(
-                dl, dsl, r1l, rhl, cl, vol, strict=True
-            ):
+            rows_l = np.concatenate(
+                (d[idx], c[idx], vo[idx], np.stack((dist[idx], rho1e[idx], slack[idx]), 1)), 1
+            ).tolist()
+            for dx, dy, dz, cx, cy, cz, ox, oy, oz, ds, r1raw, sl in rows_l:
                 inv = 1.0 / max(ds, 1e-12)
+                rh = r1raw - sl if hor > 0.0 else rho0  # rho_i = rho1_eff - slack
+                r1 = max(r1raw, eps)  # rho1_eff floored at eps (as in field_velocity)
                 cand.append(
                     (dx * inv, dy * inv, dz * inv, r1, rh, cx, cy, cz, ox, oy, oz, dx, dy, dz, ds)
                 )
@@ -822,6 +813,29 @@ class FieldController:
         mask: NDArray[np.bool_] | None = None,
     ) -> FloatArray:
         """Commanded velocity for this control step (field + velocity buffer)."""
+        if self._single and not self.ignore_obstacles and np.ndim(p_m) == 1:
+            # single-vehicle fast path straight to the scalar field
+            vp = self.vehicle
+            pa = np.asarray(p_m, dtype=float)
+            va = np.asarray(v_m_s, dtype=float)
+            raw, _ = _field_single(
+                self.field,
+                pa,
+                va,
+                self.goal[0],
+                np.asarray(centres_m, dtype=float).reshape(-1, 3),
+                np.asarray(velocities_m_s, dtype=float).reshape(-1, 3),
+                np.asarray(radii_m, dtype=float).reshape(-1) + vp.uav_radius_m,
+                vp.v_max_m_s,
+                vp.a_max_m_s2,
+                None if mask is None else np.asarray(mask, dtype=bool).reshape(-1),
+                None if self.box_min is None else self.box_min[0],
+                None if self.box_max is None else self.box_max[0],
+                vp.uav_radius_m,
+            )
+            if self.field.buffer_size == 1:
+                return raw
+            return self._buffered(raw[None], va[None])[0]
         p, v, c, vo, r, mk = self._batch(p_m, v_m_s, centres_m, velocities_m_s, radii_m, mask)
         out = self._buffered(self._field(p, v, self.goal, c, vo, r, mk), v)
         return out[0] if self._single else out
