@@ -34,13 +34,17 @@ Readings and choices (the paper leaves them open):
 * ``R_p`` (eq. 28): the particles are ranked by personal-best cost in descending order (worst
   first); ``R_p = rank / npop`` in (0, 1], so the best particle has ``R_p = 1``.
 * ``C`` is the Cauchy **pdf** ``1 / (pi gamma (1 + ((R_p - x0) / gamma)^2))`` by default
-  (``cauchy_form = "pdf"``); with ``x0 = 0``, ``gamma = 0.1`` it gives a relative step of at most
-  about 3-6 % for the top-ranked particles, i.e. a small disturbance that shrinks towards the
-  best, as the text describes. ``cauchy_form = "cdf"`` (``0.5 + atan((R_p - x0)/gamma)/pi``) is
+  (``cauchy_form = "pdf"``); with ``x0 = 0``, ``gamma = 0.01`` it gives a relative step of at
+  most about 0.3-0.4 % for the top-ranked particles, i.e. a small disturbance that shrinks
+  towards the best, as the text describes. (``gamma = 0.1``, steps of 3-6 %, had almost no
+  Cauchy trial accepted on ``paper-4km``: too coarse for a converged swarm.) ``cauchy_form = "cdf"`` (``0.5 + atan((R_p - x0)/gamma)/pi``) is
   the other reading, kept for comparison. The step is multiplicative as printed, so a
   variable at exactly 0 is not perturbed.
+* ``de_target = "pbest"`` (default) mutates personal bests as above; ``"position"`` is the
+  other reading (mutate current positions, greedy against the current cost, the accepted
+  trial becomes the particle's position), kept for comparison.
 * ``switch_fraction`` (default 0.5), ``F`` (0.5), ``CR`` (0.9), ``r_f`` (0.3), ``r_e`` (0.1),
-  ``x0`` (0), ``gamma`` (0.1) are not given by the paper; defaults are in
+  ``x0`` (0), ``gamma`` (0.01) are not given by the paper; defaults are in
   ``companion/params/planner.toml``.
 * The extra evaluations count in ``evaluations`` and in the ``max_evaluations`` budget, so
   algorithms can be compared at equal evaluation budget.
@@ -99,8 +103,9 @@ class AspsoParams(SwarmParams, kw_only=True, forbid_unknown_fields=True):
     r_f: Unit = 0.3
     r_e: Unit = 0.1
     cauchy_x0: float = 0.0
-    cauchy_gamma: Annotated[float, msgspec.Meta(gt=0)] = 0.1
+    cauchy_gamma: Annotated[float, msgspec.Meta(gt=0)] = 0.01
     cauchy_form: Literal["pdf", "cdf"] = "pdf"
+    de_target: Literal["pbest", "position"] = "pbest"
 
 
 def selection_size(params: AspsoParams, i: int, k: int) -> int:
@@ -201,6 +206,16 @@ def run_aspso(
             return
         if phase == "de":
             idx = rng.choice(swarm.size, size=s, replace=False)
+            if prm.de_target == "position":
+                trial = de_trials(rng, swarm.x, idx, prm.de_f, prm.de_cr, lo, hi)
+                cost = ev(trial)
+                ok = cost < swarm.cost[idx]
+                swarm.x[idx[ok]] = trial[ok]
+                swarm.cost[idx[ok]] = cost[ok]
+                greedy_replace(swarm, idx[ok], trial[ok], cost[ok])
+                stats["de_trials"] += s
+                stats["de_accepted"] += int(ok.sum())
+                return
             trial = de_trials(rng, swarm.pbest_x, idx, prm.de_f, prm.de_cr, lo, hi)
         else:
             idx = np.argsort(swarm.pbest_cost, kind="stable")[:s]

@@ -76,13 +76,14 @@ def test_cauchy_trials_small_relative_step() -> None:
     rng = np.random.default_rng(1)
     base = rng.uniform(1, 2, (30, 6))
     r_p = np.linspace(0.7, 1.0, 30)
-    t = cauchy_trials(rng, base, r_p, AspsoParams(), np.full(6, -10.0), np.full(6, 10.0))
-    rel = np.abs(t - base) / base
-    bound = cauchy_factor(r_p, 0.0, 0.1)[:, None]
-    assert (rel <= bound + 1e-12).all() and rel.max() < 0.07
+    for prm in (AspsoParams(), AspsoParams(cauchy_gamma=0.1)):
+        t = cauchy_trials(rng, base, r_p, prm, np.full(6, -10.0), np.full(6, 10.0))
+        rel = np.abs(t - base) / base
+        bound = cauchy_factor(r_p, prm.cauchy_x0, prm.cauchy_gamma)[:, None]
+        assert (rel <= bound + 1e-12).all() and rel.max() < 0.07
 
 
-@pytest.mark.parametrize("phase", ["de", "cauchy"])
+@pytest.mark.parametrize("phase", ["de", "cauchy", "de-position"])
 def test_extra_moves_never_worsen_personal_bests(phase: str, monkeypatch) -> None:
     import companion.planning.aspso as mod
 
@@ -98,7 +99,9 @@ def test_extra_moves_never_worsen_personal_bests(phase: str, monkeypatch) -> Non
         return n
 
     monkeypatch.setattr(mod, "greedy_replace", spy)
-    prm = AspsoParams(**SMALL, switch_fraction=1.0 if phase == "de" else 0.0)
+    target = "position" if phase == "de-position" else "pbest"
+    phase = phase.split("-")[0]
+    prm = AspsoParams(**SMALL, switch_fraction=1.0 if phase == "de" else 0.0, de_target=target)
     res = run_aspso(Rastrigin(), prm, seed=3)
     assert len(calls) == 40
     assert res.extra[f"{phase}_trials"] > 0

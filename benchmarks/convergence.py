@@ -1,0 +1,198 @@
+"""Paper Figures 6-7: best cost vs evaluations of PSO, SPSO and ASPSO at equal budget.
+
+On the ``paper-4km`` world, scenarios ``table4-1`` and ``table4-2`` (paper Table 4),
+population 1000, 4 control points, paper-setting parameters (``[*.paper]`` in planner.toml),
+30 seeds. Every algorithm gets the same evaluation budget (default: what ASPSO spends in 200
+iterations with one initialisation pass, i.e. ``P * 201 + sum_i s_num(i)``), initialisation and
+ASPSO's extra DE/Cauchy evaluations included. The median best-cost curve with its inter-
+quartile band is written per algorithm on a common evaluation grid, and ASPSO's final costs
+are compared with SPSO's (and PSO's) by a one-sided Mann-Whitney U test
+(``scipy.stats.mannwhitneyu``, alternative "less" = ASPSO lower). With matplotlib installed a
+PNG of the curves is written next to the JSON (``--png``).
+
+    python benchmarks/convergence.py --out results/convergence.json [--seeds 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import msgspec
+import numpy as np
+from _common import command_line, machine_info, parse_seeds, summary, write_json
+
+SETUP = {
+    "pso": {"encoding": "cartesian", "init": "spso"},
+    "spso": {"encoding": "spherical", "init": "spso"},
+    "aspso": {"encoding": "spherical", "init": "aspso"},
+}
+
+
+def step_curve(evals: np.ndarray, cost: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Best cost reached after ``grid`` evaluations (inf before the first record)."""
+    idx = np.searchsorted(evals, grid, side="right") - 1
+    out = np.full(grid.shape, np.inf)
+    ok = idx >= 0
+    out[ok] = cost[idx[ok]]
+    return out
+
+
+def default_budget(population: int, iterations: int) -> int:
+    from companion.planning.aspso import AspsoParams, selection_size
+
+    p = AspsoParams(population=population, iterations=iterations)
+    extra = sum(selection_size(p, i, iterations) for i in range(1, iterations + 1))
+    return population * (iterations + 1) + extra
+
+
+def plot(path: Path, grid: np.ndarray, curves: dict[str, dict[str, dict[str, list]]]) -> bool:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    scen = list(curves)
+    fig, axes = plt.subplots(1, len(scen), figsize=(6 * len(scen), 4.2), squeeze=False)
+    colours = {"aspso": "tab:blue", "spso": "tab:red", "pso": "goldenrod"}
+    for ax, s in zip(axes[0], scen, strict=True):
+        for alg, c in curves[s].items():
+            med = np.asarray(c["median"], dtype=float)
+            q1 = np.asarray(c["q1"], dtype=float)
+            q3 = np.asarray(c["q3"], dtype=float)
+            ax.plot(grid, med, color=colours.get(alg), label=alg.upper())
+            ax.fill_between(grid, q1, q3, color=colours.get(alg), alpha=0.2, linewidth=0)
+        ax.set_title(s)
+        ax.set_xlabel("objective evaluations")
+        ax.set_ylabel("best cost (median, IQR band)")
+        ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seeds", type=int, default=30)
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--population", type=int, default=1000)
+    ap.add_argument("--iterations", type=int, default=200, help="ASPSO iterations for the budget")
+    ap.add_argument("--budget", type=int, default=None, help="evaluations per run (default above)")
+    ap.add_argument("--nodes", type=int, default=4)
+    ap.add_argument("--grid", type=int, default=101, help="points of the evaluation grid")
+    ap.add_argument("--scenarios", default="table4-1,table4-2")
+    ap.add_argument("--algorithms", default="pso,spso,aspso")
+    ap.add_argument("--png", default=None, help="PNG path (default: --out with .png)")
+    args = ap.parse_args(argv)
+
+    from scipy.stats import mannwhitneyu
+
+    from companion.config import struct_to_dict
+    from companion.planning.optimize import load_params, run_optimizer
+    from companion.planning.problem_builder import build_problem
+    from companion.world.model import load_world
+
+    budget = args.budget or default_budget(args.population, args.iterations)
+    grid = np.linspace(args.population, budget, args.grid).round().astype(np.int64)
+    world = load_world("paper-4km")
+    seeds = parse_seeds(args.seeds, args.first_seed)
+    algorithms = args.algorithms.split(",")
+    results: dict[str, dict[str, object]] = {}
+    curves: dict[str, dict[str, dict[str, list]]] = {}
+    params_out = {}
+    for scen in args.scenarios.split(","):
+        results[scen] = {}
+        curves[scen] = {}
+        for alg in algorithms:
+            params = msgspec.structs.replace(
+                load_params(alg, "paper"),
+                population=args.population,
+                iterations=0,
+                max_evaluations=budget,
+            )
+            params_out[alg] = struct_to_dict(params)
+            prob = build_problem(world, scen, n_nodes=args.nodes, profile="paper", **SETUP[alg])
+            finals, inits, passes, walls, evals, iters, rows = [], [], [], [], [], [], []
+            for seed in seeds:
+                res = run_optimizer(alg, prob, seed=seed, params=params)
+                eh = np.asarray(res.extra["evaluations_history"])
+                rows.append(step_curve(eh, res.cost_history, grid))
+                finals.append(res.best_cost)
+                inits.append(res.init_cost)
+                passes.append(res.init_passes)
+                walls.append(res.wall_time_s)
+                evals.append(res.evaluations)
+                iters.append(res.iterations)
+            m = np.vstack(rows)
+            with np.errstate(invalid="ignore"):
+                q1, med, q3 = np.percentile(m, [25, 50, 75], axis=0)
+            curves[scen][alg] = {"median": med.tolist(), "q1": q1.tolist(), "q3": q3.tolist()}
+            results[scen][alg] = {
+                "final_cost": summary(finals),
+                "final_costs": finals,
+                "init_cost": summary(inits),
+                "init_passes": summary(passes),
+                "wall_time_s": summary(walls),
+                "evaluations": summary(evals),
+                "iterations": summary(iters),
+            }
+            fc = results[scen][alg]["final_cost"]  # type: ignore[index]
+            print(
+                f"{scen} {alg:5s}: final median {fc.get('median', float('inf')):.1f} "
+                f"(IQR {fc.get('q1', np.inf):.1f}-{fc.get('q3', np.inf):.1f}) "
+                f"feasible {fc['n_finite']}/{fc['n']}  iters {np.median(iters):.0f}",
+                file=sys.stderr,
+            )
+        tests = {}
+        if "aspso" in algorithms:
+            a = np.asarray(results[scen]["aspso"]["final_costs"])  # type: ignore[index]
+            for other in algorithms:
+                if other == "aspso":
+                    continue
+                b = np.asarray(results[scen][other]["final_costs"])  # type: ignore[index]
+                if len(a) > 1 and len(b) > 1:
+                    r = mannwhitneyu(a, b, alternative="less")
+                    tests[f"aspso_vs_{other}"] = {
+                        "U": float(r.statistic),
+                        "p_one_sided_less": float(r.pvalue),
+                        "median_aspso": float(np.median(a)),
+                        f"median_{other}": float(np.median(b)),
+                    }
+        results[scen]["mannwhitney"] = tests
+        for k, t in tests.items():
+            print(f"{scen} {k}: U={t['U']:.0f} p={t['p_one_sided_less']:.3g}", file=sys.stderr)
+
+    out = Path(args.out)
+    png = Path(args.png) if args.png else out.with_suffix(".png")
+    wrote_png = plot(png, grid, curves)
+    write_json(
+        out,
+        {
+            "benchmark": "convergence",
+            "command": command_line(),
+            "machine": machine_info(),
+            "world": "paper-4km",
+            "n_nodes": args.nodes,
+            "population": args.population,
+            "budget_evaluations": budget,
+            "setup": SETUP,
+            "params": params_out,
+            "seeds": seeds,
+            "grid_evaluations": grid,
+            "curves": curves,
+            "results": results,
+            "png": str(png) if wrote_png else None,
+        },
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

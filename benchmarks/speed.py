@@ -1,0 +1,178 @@
+"""Speed of the global planner: cost evaluations per second and full-run wall times.
+
+1. Path-cost evaluations per second for each cost profile (``spso`` on ``spso-christmas``,
+   ``paper`` on ``paper-4km``) at swarm sizes 500 and 1000, on random particles from the
+   problem's initial box (median of ``--repeats`` timed calls).
+2. Full-run wall time: SPSO on ``spso-christmas`` (nPop 500, MaxIt 200 = 100 000 search
+   evaluations) and ASPSO on ``paper-4km`` (population 1000, 4 control points, 200
+   iterations), median over ``--runs`` seeds, with the share of time spent in the objective.
+3. ``--profile``: cProfile of one ASPSO run on ``paper-4km`` (top functions by own time), to
+   tell which part of the cost function dominates.
+
+Targets (one core): SPSO <= 1 s, ASPSO <= 3 s median wall time. Timings on a shared machine
+are noisy: medians are reported and the load average is recorded in ``machine``.
+
+    python benchmarks/speed.py --out results/speed.json [--runs 5 --repeats 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+from _common import command_line, machine_info, summary, write_json
+
+
+def evals_per_second(problem, sizes: list[int], repeats: int, seed: int = 0) -> dict[str, object]:
+    rng = np.random.default_rng(seed)
+    out: dict[str, object] = {}
+    for p in sizes:
+        x = problem.init_lo + (problem.init_hi - problem.init_lo) * rng.random(
+            (p, problem.init_lo.size)
+        )
+        problem.objective(x)  # warm-up
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            c = problem.objective(x)
+            times.append(time.perf_counter() - t0)
+        med = float(np.median(times))
+        out[str(p)] = {
+            "median_call_s": med,
+            "evaluations_per_s": p / med,
+            "call_s": summary(times),
+            "feasible_fraction": float(np.isfinite(c).mean()),
+        }
+    return out
+
+
+def full_runs(name: str, problem, runs: int, **kw) -> dict[str, object]:
+    from companion.planning.optimize import run_optimizer
+
+    walls, objs, evals, costs = [], [], [], []
+    for seed in range(runs):
+        res = run_optimizer(name, problem, seed=seed, **kw)
+        walls.append(res.wall_time_s)
+        objs.append(float(res.extra["objective_time_s"]))  # type: ignore[arg-type]
+        evals.append(res.evaluations)
+        costs.append(res.best_cost)
+    return {
+        "algorithm": name,
+        "settings": kw,
+        "wall_time_s": summary(walls),
+        "objective_time_s": summary(objs),
+        "objective_share_median": float(np.median(np.asarray(objs) / np.asarray(walls))),
+        "evaluations": summary(evals),
+        "final_cost": summary(costs),
+        "wall_times_s": walls,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--runs", type=int, default=5, help="seeds per full-run timing")
+    ap.add_argument("--repeats", type=int, default=7, help="timed calls per eval-rate figure")
+    ap.add_argument("--sizes", default="500,1000")
+    ap.add_argument("--spso-population", type=int, default=500)
+    ap.add_argument("--spso-iterations", type=int, default=200)
+    ap.add_argument("--aspso-population", type=int, default=1000)
+    ap.add_argument("--aspso-iterations", type=int, default=200)
+    ap.add_argument("--nodes", type=int, default=4, help="ASPSO control points")
+    ap.add_argument("--scenario", default="table4-1", help="paper-4km scenario of the ASPSO run")
+    ap.add_argument("--profile", action="store_true", help="cProfile one ASPSO run")
+    args = ap.parse_args(argv)
+
+    from companion.planning.problem_builder import build_problem
+    from companion.world.model import load_world
+
+    sizes = [int(s) for s in args.sizes.split(",")]
+    spso_world = load_world("spso-christmas")
+    paper_world = load_world("paper-4km")
+    spso_prob = build_problem(spso_world, "reference", profile="spso", init="spso")
+    paper_prob = build_problem(
+        paper_world, args.scenario, profile="paper", n_nodes=args.nodes, init="aspso"
+    )
+    rates = {
+        "spso": evals_per_second(spso_prob, sizes, args.repeats),
+        "paper": evals_per_second(paper_prob, sizes, args.repeats),
+    }
+    for prof, r in rates.items():
+        for p, v in r.items():
+            print(f"{prof} P={p}: {v['evaluations_per_s']:.0f} evaluations/s", file=sys.stderr)
+    spso_run = full_runs(
+        "spso",
+        spso_prob,
+        args.runs,
+        population=args.spso_population,
+        iterations=args.spso_iterations,
+        setting="reference",
+    )
+    aspso_run = full_runs(
+        "aspso",
+        paper_prob,
+        args.runs,
+        population=args.aspso_population,
+        iterations=args.aspso_iterations,
+        setting="paper",
+    )
+    for r in (spso_run, aspso_run):
+        print(
+            f"{r['algorithm']}: wall median {r['wall_time_s']['median']:.3f} s, "
+            f"objective share {r['objective_share_median']:.0%}",
+            file=sys.stderr,
+        )
+    prof_rows = None
+    if args.profile:
+        import cProfile
+        import pstats
+
+        from companion.planning.optimize import run_optimizer
+
+        pr = cProfile.Profile()
+        pr.enable()
+        run_optimizer(
+            "aspso",
+            paper_prob,
+            seed=0,
+            population=args.aspso_population,
+            iterations=args.aspso_iterations,
+            setting="paper",
+        )
+        pr.disable()
+        st = pstats.Stats(pr)
+        rows = []
+        for (fn, line, func), (_cc, nc, tt, ct, _callers) in st.stats.items():  # type: ignore[attr-defined]
+            rows.append(
+                {"function": f"{fn}:{line}({func})", "calls": nc, "tottime_s": tt, "cumtime_s": ct}
+            )
+        rows.sort(key=lambda r: -r["tottime_s"])
+        prof_rows = rows[:25]
+        for r in prof_rows[:12]:
+            print(
+                f"{r['tottime_s']:8.3f} s {r['cumtime_s']:8.3f} s  {r['function']}", file=sys.stderr
+            )
+    write_json(
+        args.out,
+        {
+            "benchmark": "speed",
+            "command": command_line(),
+            "machine": machine_info(),
+            "evaluations_per_second": rates,
+            "spso_christmas_full_run": spso_run,
+            "aspso_paper_full_run": {**aspso_run, "scenario": args.scenario, "n_nodes": args.nodes},
+            "targets_s": {"spso_christmas": 1.0, "aspso_paper": 3.0},
+            "targets_met": {
+                "spso_christmas": spso_run["wall_time_s"]["median"] <= 1.0,  # type: ignore[index]
+                "aspso_paper": aspso_run["wall_time_s"]["median"] <= 3.0,  # type: ignore[index]
+            },
+            "profile_aspso_top": prof_rows,
+        },
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
