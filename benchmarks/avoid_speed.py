@@ -94,7 +94,13 @@ def main(argv: list[str] | None = None) -> int:
     for m in args.methods.split(","):
         fp = P.methods[m].field
         ctrl = FieldController(fp, P.vehicle, goal, box_min_m=bmin, box_max_m=bmax)
+        vec = FieldController(
+            fp, P.vehicle, goal, box_min_m=bmin, box_max_m=bmax, scalar_fast_path=False
+        )
         res = {
+            "command_vectorised": _time(
+                lambda vec=vec: vec.command(p, v, c, vo, r), args.repeat // 2
+            ),
             "command": _time(lambda ctrl=ctrl: ctrl.command(p, v, c, vo, r), args.repeat),
             "acceleration": _time(
                 lambda ctrl=ctrl: ctrl.acceleration(p, v, c, vo, r), args.repeat // 2
@@ -105,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{m:12s} command median {res['command']['median_us']:.1f} us "
             f"(p99 {res['command']['p99_us']:.1f}), acceleration median "
-            f"{res['acceleration']['median_us']:.1f} us"
+            f"{res['acceleration']['median_us']:.1f} us, fully vectorised command median "
+            f"{res['command_vectorised']['median_us']:.1f} us"
         )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1))

@@ -604,6 +604,11 @@ class FieldController:
     given per call as arrays: ``centres_m`` (B, N, 3) or (N, 3), ``velocities_m_s`` likewise,
     ``radii_m`` (B, N) or (N,) (*un-inflated*: the UAV radius is added here) and an optional
     detection ``mask``.
+
+    For one vehicle (B = 1) the default ``scalar_fast_path`` runs the band test vectorised over
+    all obstacles and evaluates only the in-band obstacles and walls (typically 0-4) with Python
+    floats (:func:`_field_single`, tested equal to the vectorised path); pass
+    ``scalar_fast_path=False`` for the fully vectorised :func:`field_velocity` everywhere.
     """
 
     def __init__(
@@ -615,8 +620,10 @@ class FieldController:
         ignore_obstacles: bool = False,
         box_min_m: FloatArray | None = None,
         box_max_m: FloatArray | None = None,
+        scalar_fast_path: bool = True,
     ) -> None:
         self.field = field
+        self.scalar_fast_path = scalar_fast_path
         self.vehicle = vehicle
         self.ignore_obstacles = ignore_obstacles
         g = np.asarray(goal_m, dtype=float)
@@ -682,7 +689,7 @@ class FieldController:
             bmin, bmax = bmin[rows], bmax[rows]
         n_blocks = int(np.prod(centres.shape[:-2])) if centres.ndim > 2 else 1
         rows_p = p.reshape(-1, 3)
-        if n_blocks == 1 and rows_p.shape[0] <= 3:
+        if self.scalar_fast_path and n_blocks == 1 and rows_p.shape[0] <= 3:
             # one vehicle (possibly with its two Jacobian probes): scalar fast path per row
             keep = 0 if self.ignore_obstacles else None
             c1 = centres.reshape(-1, 3)[:keep]
@@ -813,7 +820,12 @@ class FieldController:
         mask: NDArray[np.bool_] | None = None,
     ) -> FloatArray:
         """Commanded velocity for this control step (field + velocity buffer)."""
-        if self._single and not self.ignore_obstacles and np.ndim(p_m) == 1:
+        if (
+            self.scalar_fast_path
+            and self._single
+            and not self.ignore_obstacles
+            and np.ndim(p_m) == 1
+        ):
             # single-vehicle fast path straight to the scalar field
             vp = self.vehicle
             pa = np.asarray(p_m, dtype=float)
