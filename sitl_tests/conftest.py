@@ -12,27 +12,11 @@ from __future__ import annotations
 
 import os
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
 
 import pytest
+from sitl_support import HOME, Sitl
 
 from companion.clock import ScaledClock
-from companion.geo.frames import GeoOrigin
-
-HOME = GeoOrigin(47.397742, 8.545594, 488.0)
-
-
-@dataclass(frozen=True)
-class Sitl:
-    url: str
-    autopilot: str  # "px4" | "ardupilot"
-    clock: ScaledClock
-    builtin: bool
-    sim: object | None = None  # the VehicleSim when built-in
-
-    def __iter__(self):  # type: ignore[no-untyped-def]
-        """Unpacks as ``(url, autopilot, clock)``."""
-        return iter((self.url, self.autopilot, self.clock))
 
 
 def _real() -> tuple[str, str] | None:

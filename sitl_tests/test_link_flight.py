@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from conftest import HOME, Sitl
+from sitl_support import HOME, Sitl
 
 from companion.errors import LinkError
 from companion.mavlink.mission_encode import EncodeOptions, HomePosition, waypoint_seqs
