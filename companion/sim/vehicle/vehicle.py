@@ -715,9 +715,8 @@ class VehicleSim:
     def _mission_changed(self, mission_type: int) -> None:
         if mission_type != 0:
             return
-        self.mission_current = self._first_seq() if self.mission_store.mission else 0
-        if self.p.seq0_is_home and len(self.mission_store.mission) <= 1:
-            self.mission_current = 0
+        first = self._first_seq()
+        self.mission_current = first if len(self.mission_store.mission) > first else 0
         self._mexec = _MissionExec()
         self._send_mission_current()
 
@@ -729,28 +728,22 @@ class VehicleSim:
     def _physics(self, dt: float) -> None:
         self._yaw_target = None
         self._yaw_rate_cmd = None
+        cmd = self._velocity_command() if self.armed else np.zeros(3)
+        if self.landed and self.armed and cmd[2] < -0.1:
+            self.landed = False  # lift-off
+            self._landing_disarm = False
+        if self.landed:
+            self.vel[:] = 0.0
+            self.acc[:] = 0.0
+            self._update_attitude(dt)
+            return
         if self.armed:
-            cmd = self._velocity_command()
-            if self.landed:
-                if cmd[2] < -0.1:
-                    self.landed = False  # lift-off
-                    self._landing_disarm = False
-                else:
-                    self.vel[:] = 0.0
-                    self.acc[:] = 0.0
-                    self._update_attitude(dt)
-                    return
             a_xy_max = self.p.xy_accel_m_s2(self.params)
             a = K_V * (cmd - self.vel)
             h = math.hypot(a[0], a[1])
             if h > a_xy_max:
                 a[0], a[1] = a[0] * a_xy_max / h, a[1] * a_xy_max / h
             a[2] = min(max(a[2], -A_Z_MAX), A_Z_MAX)
-        elif self.landed:
-            self.vel[:] = 0.0
-            self.acc[:] = 0.0
-            self._update_attitude(dt)
-            return
         else:  # disarmed in the air: falls
             a = np.array([-0.3 * self.vel[0], -0.3 * self.vel[1], G_M_S2])
         self.acc = a
