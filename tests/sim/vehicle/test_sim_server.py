@@ -234,3 +234,39 @@ async def test_faults_per_direction() -> None:
         assert rx.sent == 20 and rx.dropped == 0
         assert tx.sent > 10 and 0 < tx.dropped < tx.sent
         await c.close()
+
+
+def _free_consecutive_tcp_ports(n: int) -> int:
+    import socket
+
+    for _ in range(50):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + n > 65535:
+            continue
+        socks = []
+        try:
+            for i in range(n):
+                t = socket.socket()
+                socks.append(t)
+                t.bind(("127.0.0.1", base + i))
+            return int(base)
+        except OSError:
+            continue
+        finally:
+            for t in socks:
+                t.close()
+    raise RuntimeError("no consecutive free ports")
+
+
+async def test_fleet_uses_consecutive_ports_and_sysids() -> None:
+    base = _free_consecutive_tcp_ports(3)
+    async with SimFleet(
+        "ardupilot", HOME, 3, f"tcpin:127.0.0.1:{base}", clock=ScaledClock(5.0), base_sysid=10
+    ) as fleet:
+        assert [s.port for s in fleet.servers] == [base, base + 1, base + 2]
+        c = await UdpClient().connect_tcp(base + 2)
+        hb = await c.recv("HEARTBEAT", 5)
+        assert hb.get_srcSystem() == 12
+        await c.close()
