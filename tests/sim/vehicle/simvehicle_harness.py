@@ -93,6 +93,20 @@ class Harness:
         assert acks, f"no COMMAND_ACK for {cmd}"
         return int(acks[-1].result)
 
+    def hover(self, alt_rel_m: float, timeout_s: float = 60.0) -> None:
+        """Arm and take off the firmware's way (PX4: param7 AMSL; ArduPilot: GUIDED, relative)
+        and wait until the altitude is reached."""
+        if self.v.p.name == "ardupilot":
+            assert self.set_mode_apm(4) == 0
+            assert self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            assert self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_rel_m) == 0
+            self.run_until(lambda: self.v.state.rel_alt_m > alt_rel_m - 0.3, timeout_s)
+        else:
+            amsl = HOME.alt_amsl_m + alt_rel_m
+            assert self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            assert self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, amsl) == 0
+            self.run_until(lambda: self.v.state.mode == "AUTO.LOITER", timeout_s)
+
     def set_mode_px4(self, main: int, sub: int = 0) -> int:
         return self.command(M.MAV_CMD_DO_SET_MODE, 1, main, sub)
 

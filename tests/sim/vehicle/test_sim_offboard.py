@@ -6,16 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
-from simvehicle_harness import NAN, Harness
+from simvehicle_harness import Harness
 
 ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
 
 
 def _px4_hover(params: dict[str, float] | None = None, alt: float = 10.0) -> Harness:
     h = Harness("px4", params=params)
-    h.command(ARM, 1)
-    h.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 488.0 + alt)
-    h.run_until(lambda: h.v.state.mode == "AUTO.LOITER", 60)
+    h.hover(alt)
     return h
 
 
@@ -93,10 +91,7 @@ def test_px4_offboard_takeoff_from_ground_with_velocity() -> None:
 
 def _apm_guided_hover(alt: float = 10.0) -> Harness:
     h = Harness("ardupilot")
-    h.set_mode_apm(4)
-    h.command(ARM, 1)
-    h.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
-    h.run_until(lambda: h.v.state.rel_alt_m > alt - 0.3, 60)
+    h.hover(alt)
     h.advance(3.0)
     return h
 

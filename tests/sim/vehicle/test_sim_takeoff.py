@@ -88,14 +88,7 @@ def test_disarm_refused_in_air_unless_forced() -> None:
 @pytest.mark.parametrize("name", ["px4", "ardupilot"])
 def test_rtl_and_land_then_auto_disarm(name: str) -> None:
     h = Harness(name)
-    if name == "ardupilot":
-        h.set_mode_apm(4)
-        h.command(ARM, 1)
-        h.command(TAKEOFF, 0, 0, 0, 0, 0, 0, 15.0)
-    else:
-        h.command(ARM, 1)
-        h.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, HOME.alt_amsl_m + 15.0)
-    h.run_until(lambda: h.v.state.rel_alt_m > 14.0, 40)
+    h.hover(15.0)
     h.v.pos[0] += 40.0  # displace the vehicle 40 m north
     h.v.hold_ned[0] += 40.0
     assert h.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == 0
@@ -106,14 +99,7 @@ def test_rtl_and_land_then_auto_disarm(name: str) -> None:
     h.run_until(lambda: not h.v.state.armed, 5)
     # LAND from a hover.
     h2 = Harness(name)
-    if name == "ardupilot":
-        h2.set_mode_apm(4)
-        h2.command(ARM, 1)
-        h2.command(TAKEOFF, 0, 0, 0, 0, 0, 0, 8.0)
-    else:
-        h2.command(ARM, 1)
-        h2.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, HOME.alt_amsl_m + 8.0)
-    h2.run_until(lambda: h2.v.state.rel_alt_m > 7.5, 30)
+    h2.hover(8.0)
     assert h2.command(M.MAV_CMD_NAV_LAND) == 0
     h2.run_until(lambda: h2.v.state.landed, 60)
     h2.run_until(lambda: not h2.v.state.armed, 5)

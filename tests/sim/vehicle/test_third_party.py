@@ -40,6 +40,14 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+async def _first_position(telemetry):  # type: ignore[no-untyped-def]
+    """First position with a fix from MAVSDK's telemetry stream."""
+    async for pos in telemetry.subscribe_position():
+        if math.isfinite(pos.latitude_deg):
+            return pos
+    return None
+
+
 def _items_mavsdk(n: int = 4) -> list:
     lat, lon = round(HOME.lat_deg * 1e7), round(HOME.lon_deg * 1e7)
     return [
@@ -61,13 +69,7 @@ async def test_mavsdk_telemetry_mission_raw_and_offboard_on_px4() -> None:
             assert system is not None
             telemetry = TelemetryAsync(system)
 
-            async def first_position():  # type: ignore[no-untyped-def]
-                async for pos in telemetry.subscribe_position():
-                    if math.isfinite(pos.latitude_deg):
-                        return pos
-                return None
-
-            pos = await asyncio.wait_for(first_position(), 10)
+            pos = await asyncio.wait_for(_first_position(telemetry), 10)
             assert abs(pos.latitude_deg - HOME.lat_deg) < 1e-6
             assert abs(pos.absolute_altitude_m - HOME.alt_amsl_m) < 0.1
             assert not await telemetry.armed()
@@ -194,13 +196,7 @@ async def test_mavsdk_mission_raw_home_at_zero_and_takeoff_on_ardupilot() -> Non
             # ArduPilot streams nothing unasked: MAVSDK must set the rate (as on real SITL).
             await asyncio.wait_for(telemetry.set_rate_position(5.0), 10)
 
-            async def first_position():  # type: ignore[no-untyped-def]
-                async for pos in telemetry.subscribe_position():
-                    if math.isfinite(pos.latitude_deg):
-                        return pos
-                return None
-
-            pos = await asyncio.wait_for(first_position(), 10)
+            pos = await asyncio.wait_for(_first_position(telemetry), 10)
             assert abs(pos.longitude_deg - HOME.lon_deg) < 1e-6
             lat, lon = round(HOME.lat_deg * 1e7), round(HOME.lon_deg * 1e7)
             items = [MissionItem(0, 0, 16, 1, 1, 0.0, 0.0, 0.0, 0.0, lat, lon, 0.0, 0)] + [
