@@ -35,6 +35,12 @@ def register(subparsers: Any) -> None:
     p.add_argument("--count", type=int, default=1, help="vehicles (consecutive ports, sysids)")
     p.add_argument("--spacing-m", type=float, default=0.0, help="east offset between homes")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument(
+        "--ready-after-s",
+        type=float,
+        default=0.0,
+        help="simulated seconds before GPS fix / armable (real ArduCopter SITL ~45, PX4 ~10)",
+    )
     p.add_argument("--loss", type=float, default=0.0, help="packet loss probability")
     p.add_argument("--dup", type=float, default=0.0, help="duplication probability")
     p.add_argument("--reorder", type=float, default=0.0, help="reordering probability")
@@ -132,6 +138,7 @@ def _run(args: argparse.Namespace) -> int:
                 signing=signing,
                 params=params,
                 spacing_m=args.spacing_m,
+                ready_after_s=args.ready_after_s,
             )
         except ValueError as exc:
             raise CompanionError(str(exc)) from None

@@ -382,6 +382,7 @@ class SimFleet:
         signing: SigningConfig | None = None,
         params: dict[str, float] | None = None,
         spacing_m: float = 0.0,
+        ready_after_s: float = 0.0,
     ) -> None:
         if count < 1:
             raise CompanionError("vehicle count must be >= 1")
@@ -393,7 +394,10 @@ class SimFleet:
             if spacing_m and i:
                 lat, lon, _h = home.ned_to_geodetic(0.0, i * spacing_m, 0.0)
                 h = GeoOrigin(float(lat), float(lon), home.alt_amsl_m)
-            v = VehicleSim(personality, h, self.clock, sysid=base_sysid + i, params=params)
+            v = VehicleSim(
+                personality, h, self.clock, sysid=base_sysid + i, params=params,
+                ready_after_s=ready_after_s,
+            )  # fmt: skip
             url = base.with_port(base.port + i if base.port else 0)
             self.servers.append(SimulatorServer(v, url, faults=faults, signing=signing))
 

@@ -201,6 +201,9 @@ class VehicleSim:
         clock: simulated time (``ScaledClock(speedup)``); default real time.
         sysid, compid: MAVLink identity (autopilot component 1).
         params: overrides of autopilot parameters by name (e.g. ``{"COM_OBL_RC_ACT": 4}``).
+        ground_amsl: ground model ``f(lat_deg, lon_deg) -> AMSL m`` (see :meth:`set_ground`).
+        ready_after_s: simulated seconds after boot before the vehicle is armable (GPS 3D fix,
+            EKF position; real ArduCopter SITL ~45 s, PX4 SITL ~10 s). Default 0: at once.
     """
 
     def __init__(
@@ -212,7 +215,9 @@ class VehicleSim:
         compid: int = 1,
         params: dict[str, float] | None = None,
         ground_amsl: Callable[[float, float], float] | None = None,
+        ready_after_s: float = 0.0,
     ) -> None:
+        self.ready_after_s = float(ready_after_s)
         self.p: Personality = (
             make_personality(personality) if isinstance(personality, str) else personality
         )
@@ -323,6 +328,11 @@ class VehicleSim:
     def now_s(self) -> float:
         """Simulated seconds since the vehicle booted."""
         return self._t - self._t0
+
+    @property
+    def ready(self) -> bool:
+        """GPS fix and position estimate available (armable); see ``ready_after_s``."""
+        return self.now_s >= self.ready_after_s
 
     @property
     def landed_state(self) -> int:
@@ -1029,6 +1039,10 @@ class VehicleSim:
             if a[0] >= 0.5:
                 if self.armed:
                     return R.MAV_RESULT_ACCEPTED
+                if not force and not self.ready:
+                    text = "Arm: Need Position Estimate" if not px4 else "Arming denied: no GPS"
+                    self.statustext(text, R.MAV_SEVERITY_CRITICAL)
+                    return R.MAV_RESULT_TEMPORARILY_REJECTED if px4 else R.MAV_RESULT_FAILED
                 if not force and not self.p.armable(self.mode):
                     self.statustext("Arm: Mode not armable", R.MAV_SEVERITY_CRITICAL)
                     return R.MAV_RESULT_FAILED
@@ -1260,9 +1274,12 @@ class VehicleSim:
                 | M.MAV_SYS_STATUS_PREARM_CHECK
             )
             enabled = sensors | (M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS if self.armed else 0)
+            healthy = sensors
+            if not self.ready:
+                healthy &= ~(M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_PREARM_CHECK)
             mv = int(12600 - (100.0 - self.battery_pct) * 20)
             return M.MAVLink_sys_status_message(
-                sensors | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, enabled, sensors, 250, mv,
+                sensors | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, enabled, healthy, 250, mv,
                 1000 if self.armed else 50, int(self.battery_pct), 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
         if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
@@ -1290,8 +1307,9 @@ class VehicleSim:
             gs = math.hypot(self.vel[0], self.vel[1])
             cog = int(math.degrees(math.atan2(self.vel[1], self.vel[0])) % 360 * 100)
             return M.MAVLink_gps_raw_int_message(
-                int(self.now_s * 1e6), 3, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
-                90, 120, round(gs * 100), cog if gs > 0.2 else 65535, 10,
+                int(self.now_s * 1e6), 3 if self.ready else 1,
+                round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 90, 120,
+                round(gs * 100), cog if gs > 0.2 else 65535, 10,
             )  # fmt: skip
         if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
             h = self.home

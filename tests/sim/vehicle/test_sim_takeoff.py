@@ -113,3 +113,23 @@ def test_command_int_takeoff_frames() -> None:
     assert h.take("COMMAND_ACK")[-1].result == 0
     h.run_until(lambda: h.v.state.mode == "AUTO.LOITER", 40)
     assert abs(h.v.state.rel_alt_m - 12.0) < 0.8
+
+
+def test_not_armable_before_ready_after_s() -> None:
+    from companion.sim.vehicle import VehicleSim
+
+    for name, refused in (("px4", M.MAV_RESULT_TEMPORARILY_REJECTED), ("ardupilot", 4)):
+        h = Harness(name)
+        h.v = VehicleSim(name, HOME, h.clock, ready_after_s=20.0)
+        h.v.attach(h.link)
+        if name == "ardupilot":
+            h.set_mode_apm(4)  # accepted before the EKF has a position (as observed)
+        assert h.command(ARM, 1) == refused
+        h.advance(1.0)
+        h.send(M.MAVLink_command_long_message(1, 1, 511, 0, 24, 100000, 0, 0, 0, 0, 0))
+        h.advance(0.5)
+        assert h.take("GPS_RAW_INT")[-1].fix_type < 3
+        h.advance(19.0)
+        assert h.command(ARM, 1) == 0
+        h.advance(0.5)
+        assert h.take("GPS_RAW_INT")[-1].fix_type == 3
