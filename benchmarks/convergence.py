@@ -27,7 +27,11 @@ SETUP = {
     "pso": {"encoding": "cartesian", "init": "spso"},
     "spso": {"encoding": "spherical", "init": "spso"},
     "aspso": {"encoding": "spherical", "init": "aspso"},
+    # ASPSO's operators on SPSO's search box (phi0 +- pi/4): separates the operators from the
+    # wider search box of the environment-based ranges (optional, --algorithms ...,aspso_spsobox)
+    "aspso_spsobox": {"encoding": "spherical", "init": "spso"},
 }
+OPTIMISER = {"pso": "pso", "spso": "spso", "aspso": "aspso", "aspso_spsobox": "aspso"}
 
 
 def step_curve(evals: np.ndarray, cost: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -59,16 +63,24 @@ def plot(path: Path, grid: np.ndarray, curves: dict[str, dict[str, dict[str, lis
     fig, axes = plt.subplots(1, len(scen), figsize=(6 * len(scen), 4.2), squeeze=False)
     colours = {"aspso": "tab:blue", "spso": "tab:red", "pso": "goldenrod"}
     for ax, s in zip(axes[0], scen, strict=True):
+        lows, finals = [], []
         for alg, c in curves[s].items():
-            med = np.asarray(c["median"], dtype=float)
-            q1 = np.asarray(c["q1"], dtype=float)
-            q3 = np.asarray(c["q3"], dtype=float)
+            med, q1, q3 = (
+                np.asarray(c[k], dtype=float) for k in ("median", "q1", "q3")
+            )  # inf (no feasible particle yet) is not drawn
+            med, q1, q3 = (np.where(np.isfinite(a), a, np.nan) for a in (med, q1, q3))
             ax.plot(grid, med, color=colours.get(alg), label=alg.upper())
             ax.fill_between(grid, q1, q3, color=colours.get(alg), alpha=0.2, linewidth=0)
-        ax.set_title(s)
+            if np.isfinite(q1).any():
+                lows.append(np.nanmin(q1))
+            if np.isfinite(med[-1]):
+                finals.append(med[-1])
+        if lows and finals:
+            lo, top = min(lows), max(finals)
+            ax.set_ylim(lo - 0.02 * abs(lo), top + 0.25 * (top - lo) + 1e-9)
+        ax.set_title(f"{s} (median, IQR band)")
         ax.set_xlabel("objective evaluations")
-        ax.set_ylabel("best cost (median, IQR band)")
-        ax.set_yscale("log")
+        ax.set_ylabel("best cost")
         ax.grid(True, alpha=0.3)
         ax.legend()
     fig.tight_layout()
@@ -90,7 +102,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default="table4-1,table4-2")
     ap.add_argument("--algorithms", default="pso,spso,aspso")
     ap.add_argument("--png", default=None, help="PNG path (default: --out with .png)")
+    ap.add_argument(
+        "--plot-only", nargs="+", default=None, help="redraw the PNG from these result JSONs"
+    )
     args = ap.parse_args(argv)
+    if args.plot_only:
+        import json
+
+        merged: dict[str, dict[str, dict[str, list]]] = {}
+        grid0 = None
+        for f in args.plot_only:
+            d = json.loads(Path(f).read_text())
+            grid0 = np.asarray(d["grid_evaluations"], dtype=float)
+            merged.update(d["curves"])
+        png = Path(args.png) if args.png else Path(args.out).with_suffix(".png")
+        return 0 if grid0 is not None and plot(png, grid0, merged) else 1
 
     from scipy.stats import mannwhitneyu
 
@@ -106,13 +132,40 @@ def main(argv: list[str] | None = None) -> int:
     algorithms = args.algorithms.split(",")
     results: dict[str, dict[str, object]] = {}
     curves: dict[str, dict[str, dict[str, list]]] = {}
-    params_out = {}
+    params_out: dict[str, object] = {}
+    out = Path(args.out)
+    png = Path(args.png) if args.png else out.with_suffix(".png")
+
+    def dump(*, partial: bool) -> None:
+        wrote_png = False if partial else plot(png, grid, curves)
+        write_json(
+            out,
+            {
+                "benchmark": "convergence",
+                "partial": partial,
+                "command": command_line(),
+                "machine": machine_info(),
+                "world": "paper-4km",
+                "n_nodes": args.nodes,
+                "population": args.population,
+                "budget_evaluations": budget,
+                "setup": {a: SETUP[a] for a in algorithms},
+                "optimiser": {a: OPTIMISER[a] for a in algorithms},
+                "params": params_out,
+                "seeds": seeds,
+                "grid_evaluations": grid,
+                "curves": curves,
+                "results": results,
+                "png": str(png) if wrote_png else None,
+            },
+        )
+
     for scen in args.scenarios.split(","):
         results[scen] = {}
         curves[scen] = {}
         for alg in algorithms:
             params = msgspec.structs.replace(
-                load_params(alg, "paper"),
+                load_params(OPTIMISER[alg], "paper"),
                 population=args.population,
                 iterations=0,
                 max_evaluations=budget,
@@ -121,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
             prob = build_problem(world, scen, n_nodes=args.nodes, profile="paper", **SETUP[alg])
             finals, inits, passes, walls, evals, iters, rows = [], [], [], [], [], [], []
             for seed in seeds:
-                res = run_optimizer(alg, prob, seed=seed, params=params)
+                res = run_optimizer(OPTIMISER[alg], prob, seed=seed, params=params)
                 eh = np.asarray(res.extra["evaluations_history"])
                 rows.append(step_curve(eh, res.cost_history, grid))
                 finals.append(res.best_cost)
@@ -150,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"feasible {fc['n_finite']}/{fc['n']}  iters {np.median(iters):.0f}",
                 file=sys.stderr,
             )
+            dump(partial=True)
         tests = {}
         if "aspso" in algorithms:
             a = np.asarray(results[scen]["aspso"]["final_costs"])  # type: ignore[index]
@@ -166,31 +220,11 @@ def main(argv: list[str] | None = None) -> int:
                         f"median_{other}": float(np.median(b)),
                     }
         results[scen]["mannwhitney"] = tests
-        for k, t in tests.items():
-            print(f"{scen} {k}: U={t['U']:.0f} p={t['p_one_sided_less']:.3g}", file=sys.stderr)
+        for name, t in tests.items():
+            print(f"{scen} {name}: U={t['U']:.0f} p={t['p_one_sided_less']:.3g}", file=sys.stderr)
+        dump(partial=True)
 
-    out = Path(args.out)
-    png = Path(args.png) if args.png else out.with_suffix(".png")
-    wrote_png = plot(png, grid, curves)
-    write_json(
-        out,
-        {
-            "benchmark": "convergence",
-            "command": command_line(),
-            "machine": machine_info(),
-            "world": "paper-4km",
-            "n_nodes": args.nodes,
-            "population": args.population,
-            "budget_evaluations": budget,
-            "setup": SETUP,
-            "params": params_out,
-            "seeds": seeds,
-            "grid_evaluations": grid,
-            "curves": curves,
-            "results": results,
-            "png": str(png) if wrote_png else None,
-        },
-    )
+    dump(partial=False)
     return 0
 
 

@@ -18,6 +18,42 @@ import numpy as np
 from _common import command_line, machine_info, parse_seeds, summary, write_json
 
 REFERENCE_COSTS = [4702.19, 4741.02, 4686.30]
+
+
+def run_async_reference(problem, seed: int, population: int, iterations: int) -> float:
+    """The reference loop with its *asynchronous* global best (``reference/spso.md`` section
+    5): particle by particle, each sees the global best updated by the ones before it. A
+    Python loop over particles, for validation of the synchronous core only (slow)."""
+    rng = np.random.default_rng(seed)
+    lo, hi, vmax = problem.lo, problem.hi, problem.vel_max
+    d = lo.size
+    for _ in range(1000):
+        x = lo + (hi - lo) * rng.random((population, d))
+        c = problem.objective(x)
+        if np.isfinite(c).any():
+            break
+    v = np.zeros_like(x)
+    pb, pc = x.copy(), c.copy()
+    g = int(np.argmin(pc))
+    gx, gc = pb[g].copy(), float(pc[g])
+    w = 1.0
+    for _ in range(iterations):
+        for i in range(population):
+            vi = w * v[i] + 1.5 * rng.random(d) * (pb[i] - x[i]) + 1.5 * rng.random(d) * (gx - x[i])
+            vi = np.clip(vi, -vmax, vmax)
+            xi = x[i] + vi
+            vi = np.where((xi < lo) | (xi > hi), -vi, vi)
+            xi = np.clip(xi, lo, hi)
+            ci = float(problem.objective(xi[None, :])[0])
+            x[i], v[i] = xi, vi
+            if ci < pc[i]:
+                pb[i], pc[i] = xi, ci
+                if ci < gc:
+                    gx, gc = xi.copy(), ci
+        w *= 0.98
+    return gc
+
+
 REFERENCE_CPU_S_PER_RUN = (480.0, 500.0)
 
 
@@ -28,6 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--population", type=int, default=500)
     ap.add_argument("--iterations", type=int, default=200)
+    ap.add_argument(
+        "--async-seeds",
+        type=int,
+        default=0,
+        help="also run the reference's asynchronous loop (slow, per-particle) for N seeds",
+    )
     args = ap.parse_args(argv)
 
     from scipy.stats import mannwhitneyu
@@ -70,6 +112,15 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
     finals = [r["final_cost"] for r in runs]
+    async_finals = []
+    for seed in parse_seeds(args.async_seeds, args.first_seed):
+        async_finals.append(run_async_reference(problem, seed, args.population, args.iterations))
+        print(f"async seed {seed}: final {async_finals[-1]:.2f}", file=sys.stderr)
+    mw_async = (
+        mannwhitneyu(finals, async_finals, alternative="two-sided")
+        if len(async_finals) > 1 and len(finals) > 1
+        else None
+    )
     mw = mannwhitneyu(finals, REFERENCE_COSTS, alternative="two-sided") if len(finals) > 1 else None
     ref = summary(REFERENCE_COSTS)
     ours = summary(finals)
@@ -109,6 +160,14 @@ def main(argv: list[str] | None = None) -> int:
             ),
             "speedup_vs_reference_cpu": float(np.mean(REFERENCE_CPU_S_PER_RUN))
             / float(np.median([r["cpu_time_s"] for r in runs])),
+        },
+        "asynchronous_reference_loop": {
+            "seeds": parse_seeds(args.async_seeds, args.first_seed),
+            "final_costs": async_finals,
+            "final_cost": summary(async_finals),
+            "mannwhitney_u_two_sided_vs_sync": None
+            if mw_async is None
+            else {"U": float(mw_async.statistic), "p": float(mw_async.pvalue)},
         },
         "runs": runs,
     }

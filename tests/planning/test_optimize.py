@@ -71,3 +71,38 @@ def test_bad_param_file(tmp_path) -> None:
     p.write_text("[spso]\npopulation = -3\n")
     with pytest.raises(ConfigError, match="population"):
         load_params("spso", path=p)
+
+
+# ----------------------------------------------------------------------------- real problems
+
+SCENARIOS = [
+    ("spso-christmas", "reference"),
+    *[("paper-4km", f"table2-{i}") for i in range(1, 5)],
+    *[("paper-4km", f"table4-{i}") for i in range(1, 3)],
+]
+SETUP = {
+    "pso": {"encoding": "cartesian", "init": "spso"},
+    "spso": {"encoding": "spherical", "init": "spso"},
+    "aspso": {"encoding": "spherical", "init": "aspso"},
+}
+
+
+@pytest.fixture(scope="module")
+def worlds() -> dict[str, object]:
+    model = pytest.importorskip("companion.world.model")
+    return {name: model.load_world(name) for name in ("spso-christmas", "paper-4km")}
+
+
+@pytest.mark.parametrize(("world", "scenario"), SCENARIOS)
+@pytest.mark.parametrize("name", ["pso", "spso", "aspso"])
+def test_finds_feasible_path_on_every_scenario(
+    worlds, world: str, scenario: str, name: str
+) -> None:
+    builder = pytest.importorskip("companion.planning.problem_builder")
+    kw = {"n_nodes": 4} if world == "paper-4km" else {}
+    prob = builder.build_problem(worlds[world], scenario, **SETUP[name], **kw)
+    res = run_optimizer(name, prob, seed=0, population=200, iterations=30)
+    assert np.isfinite(res.best_cost), (name, world, scenario, res.init_passes)
+    assert res.best_cost <= res.init_cost
+    assert prob.objective(res.best_x[None, :])[0] == pytest.approx(res.best_cost, rel=1e-12)
+    assert (res.best_x >= prob.lo).all() and (res.best_x <= prob.hi).all()
