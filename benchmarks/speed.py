@@ -33,15 +33,18 @@ def evals_per_second(problem, sizes: list[int], repeats: int, seed: int = 0) -> 
             (p, problem.init_lo.size)
         )
         problem.objective(x)  # warm-up
-        times = []
+        times, cpu = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             c = problem.objective(x)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
         med = float(np.median(times))
         out[str(p)] = {
             "median_call_s": med,
             "evaluations_per_s": p / med,
+            "median_call_cpu_s": float(np.median(cpu)),
+            "evaluations_per_cpu_s": p / float(np.median(cpu)),
             "call_s": summary(times),
             "feasible_fraction": float(np.isfinite(c).mean()),
         }
@@ -51,10 +54,11 @@ def evals_per_second(problem, sizes: list[int], repeats: int, seed: int = 0) -> 
 def full_runs(name: str, problem, runs: int, **kw) -> dict[str, object]:
     from companion.planning.optimize import run_optimizer
 
-    walls, objs, evals, costs = [], [], [], []
+    walls, cpus, objs, evals, costs = [], [], [], [], []
     for seed in range(runs):
         res = run_optimizer(name, problem, seed=seed, **kw)
         walls.append(res.wall_time_s)
+        cpus.append(float(res.extra["cpu_time_s"]))  # type: ignore[arg-type]
         objs.append(float(res.extra["objective_time_s"]))  # type: ignore[arg-type]
         evals.append(res.evaluations)
         costs.append(res.best_cost)
@@ -62,6 +66,7 @@ def full_runs(name: str, problem, runs: int, **kw) -> dict[str, object]:
         "algorithm": name,
         "settings": kw,
         "wall_time_s": summary(walls),
+        "cpu_time_s": summary(cpus),
         "objective_time_s": summary(objs),
         "objective_share_median": float(np.median(np.asarray(objs) / np.asarray(walls))),
         "evaluations": summary(evals),
@@ -101,7 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     }
     for prof, r in rates.items():
         for p, v in r.items():
-            print(f"{prof} P={p}: {v['evaluations_per_s']:.0f} evaluations/s", file=sys.stderr)
+            print(
+                f"{prof} P={p}: {v['evaluations_per_s']:.0f} evaluations/s "
+                f"({v['evaluations_per_cpu_s']:.0f} per CPU s)",
+                file=sys.stderr,
+            )
     spso_run = full_runs(
         "spso",
         spso_prob,
@@ -121,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in (spso_run, aspso_run):
         print(
             f"{r['algorithm']}: wall median {r['wall_time_s']['median']:.3f} s, "
+            f"CPU median {r['cpu_time_s']['median']:.3f} s, "
             f"objective share {r['objective_share_median']:.0%}",
             file=sys.stderr,
         )
@@ -164,9 +174,13 @@ def main(argv: list[str] | None = None) -> int:
             "spso_christmas_full_run": spso_run,
             "aspso_paper_full_run": {**aspso_run, "scenario": args.scenario, "n_nodes": args.nodes},
             "targets_s": {"spso_christmas": 1.0, "aspso_paper": 3.0},
-            "targets_met": {
+            "targets_met_wall": {
                 "spso_christmas": spso_run["wall_time_s"]["median"] <= 1.0,  # type: ignore[index]
                 "aspso_paper": aspso_run["wall_time_s"]["median"] <= 3.0,  # type: ignore[index]
+            },
+            "targets_met_cpu": {
+                "spso_christmas": spso_run["cpu_time_s"]["median"] <= 1.0,  # type: ignore[index]
+                "aspso_paper": aspso_run["cpu_time_s"]["median"] <= 3.0,  # type: ignore[index]
             },
             "profile_aspso_top": prof_rows,
         },
