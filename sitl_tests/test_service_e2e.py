@@ -79,7 +79,7 @@ async def test_mission_requested_over_mqtt_survives_broker_restart(
     ground station (persistent broker and sessions)."""
     from companion.messaging.bus import status_topic
     from companion.messaging.mqtt_bus import MqttBus, mqtt_params_from_url
-    from companion.messaging.schema import Status
+    from companion.messaging.schema import Status, ValidationParams
 
     broker = make_mosquitto(persistence=True)  # type: ignore[operator]
     broker.start()
@@ -90,8 +90,13 @@ async def test_mission_requested_over_mqtt_survives_broker_restart(
     states: list[str] = []
 
     async def ground_station() -> None:
+        # the service stamps messages on its 25x clock, which runs ahead of wall time: this
+        # watcher (not on that clock) must accept "future" stamps
         params = msgspec_replace(
-            mqtt_params_from_url(url), client_id="gcs-watch", clean_session=False
+            mqtt_params_from_url(url),
+            client_id="gcs-watch",
+            clean_session=False,
+            validation=ValidationParams(max_future_s=1e7),
         )
         async with MqttBus(params) as gcs:
             await gcs.wait_connected(10.0)
