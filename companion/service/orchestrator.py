@@ -101,6 +101,7 @@ class ActiveMission:
     waypoint_seqs: list[int]
     items_total: int
     outcome: PlanOutcome
+    final: ServiceState | None = ServiceState.LANDING  # what the last item does (LAND/RTL)
     done: asyncio.Event = field(default_factory=asyncio.Event)
 
     @property
@@ -550,7 +551,14 @@ class CompanionService:
         )
         await v.upload_mission(items, verify=True)
         seqs = waypoint_seqs(items)
-        self.mission = ActiveMission(req.request_id, wps, seqs, len(items), outcome)
+        self.mission = ActiveMission(
+            req.request_id,
+            wps,
+            seqs,
+            len(items),
+            outcome,
+            final=S.LANDING if mp.final_action == "land" else S.RTL,
+        )
         self._log("mission", what="uploaded", items=len(items), waypoint_seqs=seqs)
         self._to(S.TAKEOFF, f"mission of {len(items)} items uploaded and verified")
         await v.arm()
@@ -567,8 +575,11 @@ class CompanionService:
         await asyncio.wait_for(self.mission.done.wait(), self.clock.to_wall_s(mp.mission_timeout_s))
         if self.sm.state in (S.AVOIDING, S.RESUMING):  # finishing during an episode
             await self._wait_state_not((S.AVOIDING, S.RESUMING))
-        if self.sm.state == S.MISSION:
-            self._to(S.LANDING if mp.final_action == "land" else S.RTL, "last waypoint reached")
+        if self.sm.state == S.MISSION and self.mission.final is None:
+            self._to(S.DONE, "last waypoint reached; the vehicle stays with the ground station")
+            return
+        if self.sm.state == S.MISSION and self.mission.final is not None:
+            self._to(self.mission.final, "last waypoint reached")
         await self.vehicle.wait_landed(timeout_s=mp.land_timeout_s)
         self._to(S.DONE, "landed")
         self._log("mission", what="done", request_id=self.mission.request_id)
@@ -596,11 +607,64 @@ class CompanionService:
         r = np.array([o.radius_m for o in rep.obstacles], float)
         return c + vo * max(age_s, 0.0), vo, r, [o.id for o in rep.obstacles]
 
+    def _flying_foreign_mission(self) -> bool:
+        """Armed, airborne, in the mission mode, and no mission of ours: a ground station
+        (QGroundControl, MAVProxy, ...) uploaded and started it."""
+        t = self.vehicle.telemetry
+        return (
+            self.sm.state in (S.IDLE, S.DONE)
+            and (self._mission_task is None or self._mission_task.done())
+            and self.link_ok
+            and t.armed
+            and t.in_air
+            and t.mode == self.vehicle.profile.mission_mode
+        )
+
+    async def _adopt_mission(self) -> None:
+        """Download the mission the autopilot is flying and supervise it like our own:
+        avoidance episodes, resume at the right item, landing."""
+        from companion.mavlink.mission_encode import decode_waypoints, waypoint_seqs
+
+        v = self.vehicle
+        try:
+            items = await v.download_mission()
+            home = await v.get_home()
+            seqs = waypoint_seqs(items)
+            geo = decode_waypoints(items, home.alt_amsl_m)
+        except (LinkError, TimeoutError) as exc:
+            self._log("error", what="adopting the ground station's mission failed", error=str(exc))
+            self._adopt_backoff_s = self.clock.now_s() + 10.0
+            return
+        if not seqs:
+            self._adopt_backoff_s = self.clock.now_s() + 10.0
+            return
+        lat = np.array([g[0] for g in geo])
+        lon = np.array([g[1] for g in geo])
+        alt = np.array([g[2] for g in geo])
+        e, n, z = self.world.origin.geodetic_to_local(lat, lon, alt)
+        wps = np.column_stack([e, n, z])
+        last = items[-1].command if items else None
+        self.mission = ActiveMission(
+            f"gcs-{int(self.clock.utc_s())}",
+            wps,
+            seqs,
+            len(items),
+            PlanOutcome(ok=True),
+            final={20: S.RTL, 21: S.LANDING}.get(last or 0),  # NAV_RETURN_TO_LAUNCH / NAV_LAND
+        )
+        self._log("mission", what="adopted", items=len(items), waypoint_seqs=seqs, waypoints=wps)
+        self._to(S.MISSION, f"flying a mission uploaded by a ground station ({len(items)} items)")
+        self._mission_task = asyncio.create_task(self._until_landed_safe(), name="svc-adopted")
+
     async def _supervise(self) -> None:
         ap = self.params.avoidance
         period = 1.0 / ap.rate_hz
+        self._adopt_backoff_s = -math.inf
         while True:
             await self.clock.sleep(period)
+            if self._flying_foreign_mission() and self.clock.now_s() >= self._adopt_backoff_s:
+                await self._adopt_mission()
+                continue
             state = self.sm.state
             if self.mission is None or state not in (S.MISSION, S.TAKEOFF):
                 continue

@@ -8,11 +8,14 @@ States and the only transitions allowed between them::
     uploading  -> takeoff | idle           (verified upload | upload failed)
     takeoff    -> mission                  (airborne at the first leg's height)
     mission    -> avoiding | landing | rtl (threat | last item reached | command)
+    mission    -> done                     (an adopted mission without LAND/RTL finished)
     avoiding   -> resuming                 (clear of every threat)
     resuming   -> mission                  (AUTO running again at the right item)
     landing    -> done
     rtl        -> done
     done       -> planning                 (a new mission request)
+    idle, done -> mission                  (adopting a mission a MAVLink ground station
+                                            uploaded and started, e.g. QGroundControl)
 
 plus ``hold`` (failsafe: heartbeat lost, planner raised while airborne, command ``hold``)
 reachable from every state, and ``hold -> mission | avoiding | landing | rtl | idle | connecting``
@@ -50,16 +53,16 @@ class ServiceState(enum.StrEnum):
 S = ServiceState
 _ALLOWED: dict[ServiceState, frozenset[ServiceState]] = {
     S.CONNECTING: frozenset({S.IDLE}),
-    S.IDLE: frozenset({S.PLANNING, S.CONNECTING}),
+    S.IDLE: frozenset({S.PLANNING, S.CONNECTING, S.MISSION}),
     S.PLANNING: frozenset({S.UPLOADING, S.IDLE, S.DONE}),
     S.UPLOADING: frozenset({S.TAKEOFF, S.IDLE, S.DONE}),
     S.TAKEOFF: frozenset({S.MISSION, S.LANDING, S.RTL}),
-    S.MISSION: frozenset({S.AVOIDING, S.LANDING, S.RTL, S.PLANNING}),
+    S.MISSION: frozenset({S.AVOIDING, S.LANDING, S.RTL, S.PLANNING, S.DONE}),
     S.AVOIDING: frozenset({S.RESUMING, S.LANDING, S.RTL}),
     S.RESUMING: frozenset({S.MISSION, S.AVOIDING, S.LANDING, S.RTL}),
     S.LANDING: frozenset({S.DONE}),
     S.RTL: frozenset({S.DONE, S.LANDING}),
-    S.DONE: frozenset({S.PLANNING, S.IDLE}),
+    S.DONE: frozenset({S.PLANNING, S.IDLE, S.MISSION}),
     S.HOLD: frozenset(
         {S.MISSION, S.AVOIDING, S.LANDING, S.RTL, S.IDLE, S.CONNECTING, S.DONE, S.PLANNING}
     ),

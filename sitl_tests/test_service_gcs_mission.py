@@ -1,0 +1,123 @@
+"""A mission uploaded and started by a MAVLink ground station (not by the service) is flown
+with avoidance: the service notices the vehicle flying a mission it did not upload, downloads
+it, and supervises it like its own -- ECAVF episodes, resume at the right item, landing.
+
+The ground station here is a second MAVLink client on its own UDP link, with the system id of
+a GCS (255, component MAV_COMP_ID_MISSIONPLANNER), as QGroundControl would be.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.clock import ScaledClock
+from companion.export.flightlog import read_flight_log
+from companion.geo.frames import GeoOrigin
+from companion.mavlink.connection import LinkConfig
+from companion.mavlink.mission_encode import EncodeOptions
+from companion.mavlink.vehicle import Vehicle
+from companion.messaging.bus import InProcessBus
+from companion.messaging.schema import Validator
+from companion.planning.planner import plan_mission
+from companion.service.orchestrator import CompanionService
+from companion.service.params import load_service_params
+from companion.service.states import ServiceState
+from companion.sim.sensors import SensorParams, SimulatedSensor
+from companion.sim.vehicle import SimulatorServer, VehicleSim
+from companion.sim.world import Encounter, ObstacleWorld
+from companion.world.model import load_world
+
+pytestmark = pytest.mark.sitl
+
+
+async def _until(pred: object, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():  # type: ignore[operator]
+        assert time.monotonic() < deadline, "condition not met in time"
+        await asyncio.sleep(0.05)
+
+
+async def test_ground_station_mission_is_flown_with_avoidance(tmp_path: Path) -> None:
+    params = load_service_params(Path(__file__).with_name("service_test.toml"))
+    world = load_world(params.planning.world)
+    plan = plan_mission(world, "table4-1", algorithm="aspso", seed=3, population=100, iterations=20)
+    wps = plan.waypoints_amsl
+    sc = world.scenario("table4-1")
+    x, y = float(sc.start_agl[0]), float(sc.start_agl[1])
+    ground = float(world.terrain.height_m(x, y))
+    lat, lon, _ = world.origin.local_to_geodetic(x, y, ground)
+    clock = ScaledClock(25.0)
+    sim = VehicleSim("ardupilot", GeoOrigin(float(lat), float(lon), ground), clock)
+    sim.set_ground(
+        lambda la, lo: float(
+            world.terrain.height_m(*world.origin.geodetic_to_local(la, lo, 0.0)[:2])
+        )
+    )
+    oworld = ObstacleWorld(cruise_speed_m_s=params.mission.cruise_speed_m_s)
+    oworld.set_path(
+        wps,
+        [
+            Encounter(
+                kind="crossing", trigger_fraction=0.3, lead_m=200.0, speed_m_s=8.0, radius_m=15.0
+            )
+        ],
+    )
+    async with (
+        SimulatorServer(sim, "udpin:127.0.0.1:0") as server,
+        InProcessBus(validator=Validator(wall=clock.utc_s)) as bus,
+    ):
+        svc = CompanionService(
+            params,
+            bus=bus,
+            connect_url=server.client_url(),
+            clock=clock,
+            run_dir=tmp_path,
+            world=world,
+        )
+        sensor = SimulatedSensor(
+            oworld, bus, params.vehicle_id, clock, SensorParams(), np.random.default_rng(1)
+        )
+        tasks = [asyncio.create_task(svc.run()), asyncio.create_task(sensor.run())]
+        gcs = await Vehicle.connect(
+            server.client_url(), clock, config=LinkConfig(system_id=255, component_id=190)
+        )
+        try:
+            await _until(lambda: svc.sm.state == ServiceState.IDLE, 20)
+            # the ground station plans nothing: it uploads a mission (from a .plan, say)
+            la, lo, al = world.origin.local_to_geodetic(wps[:, 0], wps[:, 1], wps[:, 2])
+            items = gcs.encode_path(
+                list(zip(la, lo, al, strict=True)),
+                home=await gcs.get_home(),
+                options=EncodeOptions(
+                    acceptance_radius_m=10.0, final_action="LAND", speed_m_s=10.0
+                ),
+            )
+            await gcs.upload_mission(items, verify=True)
+            await gcs.arm()
+            await gcs.start_mission()
+            await _until(lambda: svc.sm.state == ServiceState.MISSION, 120)
+            assert svc.mission is not None and svc.mission.request_id.startswith("gcs-")
+            np.testing.assert_allclose(svc.mission.waypoints_enu_m, wps, atol=0.05)
+            await _until(lambda: svc.sm.state in (ServiceState.DONE, ServiceState.HOLD), 150)
+            assert svc.sm.state == ServiceState.DONE, svc.last_error
+        finally:
+            await gcs.close()
+            svc.stop("test done")
+            for t in tasks[1:]:
+                t.cancel()
+            for t in tasks:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await asyncio.wait_for(t, 15)
+    log = read_flight_log(tmp_path / "flight_log.jsonl")
+    targets = [r["target"] for r in log if r["kind"] == "transition"]
+    assert "planning" not in targets  # flown as uploaded, not replanned
+    assert targets[1:5] == ["mission", "avoiding", "resuming", "mission"]
+    assert targets[-1] == "done"
+    assert svc.episodes and all("resume_seq" in e for e in svc.episodes)
+    assert sim.state.landed
