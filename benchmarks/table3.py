@@ -89,6 +89,31 @@ def main(argv: list[str] | None = None) -> int:
                 f"F median {sf.get('median', float('inf')):.0f}  failures {fails}/{len(seeds)}",
                 file=sys.stderr,
             )
+    from scipy.stats import mannwhitneyu
+
+    t_tests = {
+        scen: {
+            other: {
+                "p_one_sided_less": float(
+                    mannwhitneyu(
+                        results["aspso"][scen]["T_values"],  # type: ignore[index]
+                        results[other][scen]["T_values"],  # type: ignore[index]
+                        alternative="less",
+                    ).pvalue
+                ),
+                "aspso_T1_share": float(
+                    np.mean(np.asarray(results["aspso"][scen]["T_values"]) == 1)  # type: ignore[index]
+                ),
+                f"{other}_T1_share": float(
+                    np.mean(np.asarray(results[other][scen]["T_values"]) == 1)  # type: ignore[index]
+                ),
+            }
+            for other in algorithms
+            if other != "aspso"
+        }
+        for scen in scenarios
+        if "aspso" in results and len(seeds) > 1
+    }
     fewer = {
         scen: {
             other: bool(
@@ -117,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             "seeds": seeds,
             "results": results,
             "aspso_fewer_median_passes": fewer,
+            "aspso_fewer_passes_mannwhitney": t_tests,
             "paper_table3": PAPER_TABLE3,
         },
     )
