@@ -29,7 +29,6 @@ import pytest
 
 from companion.clock import ScaledClock
 from companion.export.flightlog import read_flight_log
-from companion.geo.frames import GeoOrigin
 from companion.messaging.bus import (
     InProcessBus,
     cmd_topic,
@@ -46,6 +45,7 @@ from companion.messaging.schema import (
     Status,
     Validator,
 )
+from companion.service.demo import simulated_vehicle
 from companion.service.orchestrator import CompanionService
 from companion.service.params import load_service_params
 from companion.service.states import ServiceState
@@ -79,12 +79,8 @@ async def harness(tmp_path: Path, *, use_process: bool = False) -> AsyncIterator
         ),
     )
     world = load_world(params.planning.world)
-    sc = world.scenario("table4-1")
-    x, y = float(sc.start_agl[0]), float(sc.start_agl[1])
-    g = float(world.terrain.height_m(x, y))
-    lat, lon, _ = world.origin.enu_to_geodetic(x, y, g)
     clock = ScaledClock(SPEEDUP)
-    sim = VehicleSim("px4", GeoOrigin(float(lat), float(lon), g), clock)
+    sim = simulated_vehicle(world, "table4-1", "px4", clock)
     async with (
         SimulatorServer(sim, "udpin:127.0.0.1:0") as server,
         InProcessBus(validator=Validator(wall=clock.utc_s)) as bus,

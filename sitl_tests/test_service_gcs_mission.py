@@ -18,18 +18,18 @@ import pytest
 
 from companion.clock import ScaledClock
 from companion.export.flightlog import read_flight_log
-from companion.geo.frames import GeoOrigin
 from companion.mavlink.connection import LinkConfig
 from companion.mavlink.mission_encode import EncodeOptions
 from companion.mavlink.vehicle import Vehicle
 from companion.messaging.bus import InProcessBus
 from companion.messaging.schema import Validator
 from companion.planning.planner import plan_mission
+from companion.service.demo import simulated_vehicle
 from companion.service.orchestrator import CompanionService
 from companion.service.params import load_service_params
 from companion.service.states import ServiceState
 from companion.sim.sensors import SensorParams, SimulatedSensor
-from companion.sim.vehicle import SimulatorServer, VehicleSim
+from companion.sim.vehicle import SimulatorServer
 from companion.sim.world import Encounter, ObstacleWorld
 from companion.world.model import load_world
 
@@ -48,17 +48,8 @@ async def test_ground_station_mission_is_flown_with_avoidance(tmp_path: Path) ->
     world = load_world(params.planning.world)
     plan = plan_mission(world, "table4-1", algorithm="aspso", seed=3, population=100, iterations=20)
     wps = plan.waypoints_amsl
-    sc = world.scenario("table4-1")
-    x, y = float(sc.start_agl[0]), float(sc.start_agl[1])
-    ground = float(world.terrain.height_m(x, y))
-    lat, lon, _ = world.origin.local_to_geodetic(x, y, ground)
     clock = ScaledClock(25.0)
-    sim = VehicleSim("ardupilot", GeoOrigin(float(lat), float(lon), ground), clock)
-    sim.set_ground(
-        lambda la, lo: float(
-            world.terrain.height_m(*world.origin.geodetic_to_local(la, lo, 0.0)[:2])
-        )
-    )
+    sim = simulated_vehicle(world, "table4-1", "ardupilot", clock)
     oworld = ObstacleWorld(cruise_speed_m_s=params.mission.cruise_speed_m_s)
     oworld.set_path(
         wps,

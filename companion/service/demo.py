@@ -48,7 +48,7 @@ from companion.sim.sensors import SensorParams, SimulatedSensor
 from companion.sim.world import ObstacleWorld, load_obstacle_file
 from companion.world.model import load_world
 
-__all__ = ["DemoConfig", "run_demo"]
+__all__ = ["DemoConfig", "run_demo", "simulated_vehicle"]
 
 log = logging.getLogger("companion.demo")
 
@@ -91,7 +91,7 @@ def _params(cfg: DemoConfig) -> ServiceParams:
 
 async def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     """Fly the demo; returns the summary (also written to ``out_dir/summary.json``)."""
-    from companion.sim.vehicle import SimulatorServer, VehicleSim
+    from companion.sim.vehicle import SimulatorServer
 
     say = cfg.progress or (lambda _msg: None)
     t_wall0 = time.perf_counter()
@@ -103,19 +103,8 @@ async def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     for stale in ("flight_log.jsonl", "truth.csv", "summary.json", "flight.png"):
         (out / stale).unlink(missing_ok=True)
 
-    x0, y0 = float(sc.start_agl[0]), float(sc.start_agl[1])
-    ground0 = float(world.terrain.height_m(x0, y0))
-    lat, lon, _ = world.origin.local_to_geodetic(x0, y0, ground0)
-    home = GeoOrigin(float(lat), float(lon), ground0)
     clock = ScaledClock(cfg.speedup)
-
-    def ground_amsl(lat_deg: float, lon_deg: float) -> float:
-        e, n, _u = world.origin.geodetic_to_local(lat_deg, lon_deg, 0.0)
-        return float(world.terrain.height_m(float(e), float(n)))
-
-    sim = VehicleSim(cfg.autopilot, home, clock)
-    if hasattr(sim, "set_ground"):
-        sim.set_ground(ground_amsl)
+    sim = simulated_vehicle(world, sc.name, cfg.autopilot, clock)
     obstacles, encounters = load_obstacle_file(
         cfg.obstacles_file or str(_packaged("demo_obstacles.toml"))
     )
@@ -235,6 +224,25 @@ async def run_demo(cfg: DemoConfig) -> dict[str, Any]:
         except ImportError as exc:
             summary["plot"] = f"skipped: {exc}"
     return summary
+
+
+def simulated_vehicle(world: Any, scenario: str, autopilot: str, clock: ScaledClock) -> Any:
+    """A built-in simulator vehicle standing on the terrain at the scenario's start, whose
+    ground is the world's terrain (it lands and stands on the DEM + Peak mountains)."""
+    from companion.sim.vehicle import VehicleSim
+
+    sc = world.scenario(scenario)
+    x0, y0 = float(sc.start_agl[0]), float(sc.start_agl[1])
+    ground0 = float(world.terrain.height_m(x0, y0))
+    lat, lon, _ = world.origin.local_to_geodetic(x0, y0, ground0)
+
+    def ground_amsl(lat_deg: float, lon_deg: float) -> float:
+        e, n, _u = world.origin.geodetic_to_local(lat_deg, lon_deg, 0.0)
+        return float(world.terrain.height_m(float(e), float(n)))
+
+    return VehicleSim(
+        autopilot, GeoOrigin(float(lat), float(lon), ground0), clock, ground_amsl=ground_amsl
+    )
 
 
 def _packaged(name: str) -> Path:
