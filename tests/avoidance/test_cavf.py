@@ -224,3 +224,29 @@ def test_single_static_obstacle_on_the_line_is_passed(offset_m: float) -> None:
     res = simulate(s, method, vp)
     assert res.outcome == "success"
     assert res.min_clearance_m > 0.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(dirn=vec3, rate=st.floats(-3.0, 3.0), vo=st.tuples(*[st.floats(-10.0, 10.0)] * 3))
+def test_non_penetration_for_a_growing_sphere(dirn, rate, vo) -> None:
+    """Time-varying radius (eq. 15 with a = b = c = r(t)): V_b = V_o + r_dot n."""
+    n = np.array(dirn)
+    if np.linalg.norm(n) < 1e-3:
+        return
+    n /= np.linalg.norm(n)
+    radius = 25.0
+    p = radius * n
+    v_obs = np.array(vo)
+    v_d = field_velocity(
+        _fp(),
+        p,
+        np.zeros(3),
+        np.array([250.0, -40.0, 30.0]),
+        np.zeros((1, 3)),
+        v_obs[None],
+        np.array([radius]),
+        v_max_m_s=30.0,
+        a_max_m_s2=10.0,
+        radius_rates_m_s=np.array([rate]),
+    )
+    assert v_d @ n >= max(0.0, v_obs @ n + rate) - 1e-6
