@@ -114,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         for f in args.plot_only:
             d = json.loads(Path(f).read_text())
             grid0 = np.asarray(d["grid_evaluations"], dtype=float)
-            merged.update(d["curves"])
+            for scen, algs in d["curves"].items():
+                merged.setdefault(scen, {}).update(algs)
         png = Path(args.png) if args.png else Path(args.out).with_suffix(".png")
         return 0 if grid0 is not None and plot(png, grid0, merged) else 1
 
