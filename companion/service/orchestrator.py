@@ -234,7 +234,8 @@ class CompanionService:
             with contextlib.suppress(Exception):
                 await self.vehicle.close()
         if self._executor is not None:
-            self._executor.shutdown(wait=False, cancel_futures=True)
+            await asyncio.to_thread(_stop_process_pool, self._executor)
+            self._executor = None
         self._log("summary", **self.summary())
         if self.flog is not None:
             self.flog.close(reason)
@@ -1022,6 +1023,19 @@ class CompanionService:
                 await asyncio.wait_for(self._status_dirty.wait(), self.clock.to_wall_s(period))
             self._status_dirty.clear()
             await self._publish_status_now()
+
+
+def _stop_process_pool(executor: concurrent.futures.Executor) -> None:
+    """Stop the planner worker now, even mid-plan: cancel what is queued, terminate the
+    worker processes and join them. (``shutdown(wait=False)`` alone can leave an idle worker
+    that never gets its sentinel, and the interpreter then hangs at exit joining it.)"""
+    procs = list(getattr(executor, "_processes", {}).values())
+    executor.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=5.0)
 
 
 def _stream_figures(streamer: Any, detect_s: float) -> dict[str, Any]:
