@@ -280,6 +280,7 @@ async def _background_replan(service: CompanionService, summary: dict[str, Any])
     while service.sm.state != ServiceState.AVOIDING:
         await asyncio.sleep(0.01)
     t0 = time.perf_counter()
+    summary["background_replan"] = {"started_sim_s": service.clock.now_s(), "finished": False}
     job = PlanJob(
         world=service.world.source or service.world.name,
         scenario="table4-2",
@@ -287,12 +288,13 @@ async def _background_replan(service: CompanionService, summary: dict[str, Any])
         seed=99,
     )
     outcome = await service._plan(job)
-    summary["background_replan"] = {
-        "ok": outcome.ok,
-        "wall_s": round(time.perf_counter() - t0, 3),
-        "during_episode": 1,
-        "plan_time_s": outcome.plan_time_s,
-    }
+    summary["background_replan"].update(
+        finished=True,
+        ok=outcome.ok,
+        wall_s=round(time.perf_counter() - t0, 3),
+        finished_sim_s=service.clock.now_s(),
+        plan_time_s=outcome.plan_time_s,
+    )
 
 
 async def _wait(pred: Callable[[], bool], timeout_wall_s: float) -> bool:
