@@ -89,6 +89,66 @@ def plot(path: Path, grid: np.ndarray, curves: dict[str, dict[str, dict[str, lis
     return True
 
 
+def mann_whitney(results: dict[str, object], algorithms: list[str]) -> dict[str, object]:
+    """One-sided Mann-Whitney U of ASPSO's final costs against each other algorithm's."""
+    from scipy.stats import mannwhitneyu
+
+    tests: dict[str, object] = {}
+    if "aspso" not in results:
+        return tests
+    a = np.asarray(results["aspso"]["final_costs"])  # type: ignore[index]
+    for other in algorithms:
+        if other == "aspso" or other not in results:
+            continue
+        b = np.asarray(results[other]["final_costs"])  # type: ignore[index]
+        if len(a) > 1 and len(b) > 1:
+            r = mannwhitneyu(a, b, alternative="less")
+            tests[f"aspso_vs_{other}"] = {
+                "U": float(r.statistic),
+                "p_one_sided_less": float(r.pvalue),
+                "n_aspso": len(a),
+                f"n_{other}": len(b),
+                "median_aspso": float(np.median(a)),
+                f"median_{other}": float(np.median(b)),
+            }
+    return tests
+
+
+def merge(files: list[str], out: Path, png: Path) -> int:
+    """Merge (possibly partial) result files per scenario and algorithm, recompute the
+    Mann-Whitney tests and redraw the PNG."""
+    import json
+
+    merged: dict[str, object] | None = None
+    for f in files:
+        d = json.loads(Path(f).read_text())
+        if merged is None:
+            merged = {**d, "merged_from": [], "results": {}, "curves": {}, "params": {}}
+        assert merged is not None
+        merged["merged_from"].append({"file": f, "command": d["command"], "seeds": d["seeds"]})  # type: ignore[attr-defined]
+        if d["budget_evaluations"] != merged["budget_evaluations"]:
+            raise SystemExit(f"{f}: different evaluation budget")
+        merged["params"].update(d["params"])  # type: ignore[attr-defined]
+        merged["setup"] = {**merged.get("setup", {}), **d["setup"]}  # type: ignore[dict-item]
+        for scen, algs in d["results"].items():
+            tgt = merged["results"].setdefault(scen, {})  # type: ignore[attr-defined]
+            tgt.update({k: v for k, v in algs.items() if k != "mannwhitney"})
+        for scen, algs in d["curves"].items():
+            merged["curves"].setdefault(scen, {}).update(algs)  # type: ignore[attr-defined]
+    if merged is None:
+        return 1
+    for scen, res in merged["results"].items():  # type: ignore[attr-defined]
+        res["mannwhitney"] = mann_whitney(res, list(res))
+        for name, t in res["mannwhitney"].items():
+            print(f"{scen} {name}: U={t['U']:.0f} p={t['p_one_sided_less']:.3g}", file=sys.stderr)
+    grid = np.asarray(merged["grid_evaluations"], dtype=float)
+    merged["png"] = str(png) if plot(png, grid, merged["curves"]) else None  # type: ignore[arg-type]
+    merged["partial"] = False
+    merged["command"] = command_line()
+    write_json(out, merged)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True)
@@ -103,24 +163,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--algorithms", default="pso,spso,aspso")
     ap.add_argument("--png", default=None, help="PNG path (default: --out with .png)")
     ap.add_argument(
-        "--plot-only", nargs="+", default=None, help="redraw the PNG from these result JSONs"
+        "--merge",
+        nargs="+",
+        default=None,
+        help="merge these result JSONs (per scenario/algorithm), recompute tests, redraw PNG",
     )
     args = ap.parse_args(argv)
-    if args.plot_only:
-        import json
-
-        merged: dict[str, dict[str, dict[str, list]]] = {}
-        grid0 = None
-        for f in args.plot_only:
-            d = json.loads(Path(f).read_text())
-            grid0 = np.asarray(d["grid_evaluations"], dtype=float)
-            for scen, algs in d["curves"].items():
-                merged.setdefault(scen, {}).update(algs)
+    if args.merge:
         png = Path(args.png) if args.png else Path(args.out).with_suffix(".png")
-        return 0 if grid0 is not None and plot(png, grid0, merged) else 1
-
-    from scipy.stats import mannwhitneyu
-
+        return merge(args.merge, Path(args.out), png)
     from companion.config import struct_to_dict
     from companion.planning.optimize import load_params, run_optimizer
     from companion.planning.problem_builder import build_problem
@@ -205,21 +256,7 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
             dump(partial=True)
-        tests = {}
-        if "aspso" in algorithms:
-            a = np.asarray(results[scen]["aspso"]["final_costs"])  # type: ignore[index]
-            for other in algorithms:
-                if other == "aspso":
-                    continue
-                b = np.asarray(results[scen][other]["final_costs"])  # type: ignore[index]
-                if len(a) > 1 and len(b) > 1:
-                    r = mannwhitneyu(a, b, alternative="less")
-                    tests[f"aspso_vs_{other}"] = {
-                        "U": float(r.statistic),
-                        "p_one_sided_less": float(r.pvalue),
-                        "median_aspso": float(np.median(a)),
-                        f"median_{other}": float(np.median(b)),
-                    }
+        tests = mann_whitney(results[scen], algorithms)
         results[scen]["mannwhitney"] = tests
         for name, t in tests.items():
             print(f"{scen} {name}: U={t['U']:.0f} p={t['p_one_sided_less']:.3g}", file=sys.stderr)
