@@ -83,14 +83,13 @@ class GeoOrigin:
         """(lat, lon, alt_amsl_m) -> planner frame (east, north metres, z = AMSL altitude);
         the inverse of :meth:`local_to_geodetic`."""
         lat = np.asarray(lat_deg, float)
-        e, n, _ = pymap3d.geodetic2enu(
-            lat,
-            np.asarray(lon_deg, float),
-            np.full_like(lat, self.alt_amsl_m),
-            self.lat_deg,
-            self.lon_deg,
-            self.alt_amsl_m,
-        )
+        lon = np.asarray(lon_deg, float)
+        # the tangent-plane point (up = 0) above/below this lat/lon: one Newton step on the
+        # ellipsoidal height makes up vanish (exact to ~1e-9 m at 10 km)
+        h = np.full_like(lat, self.alt_amsl_m)
+        for _ in range(2):
+            e, n, u = pymap3d.geodetic2enu(lat, lon, h, self.lat_deg, self.lon_deg, self.alt_amsl_m)
+            h = h - np.asarray(u, float)
         alt = np.asarray(alt_amsl_m, float) + np.zeros_like(lat)
         return np.asarray(e, float), np.asarray(n, float), alt
 

@@ -15,8 +15,8 @@ def test_local_round_trip_keeps_altitude(e, n, alt):
     lat, lon, a = O.local_to_geodetic(e, n, alt)
     assert float(a) == alt  # altitude passes through: no curvature drop added
     e2, n2, a2 = O.geodetic_to_local(lat, lon, a)
-    assert float(e2) == pytest.approx(e, abs=1e-4)  # 0.1 mm over 5 km
-    assert float(n2) == pytest.approx(n, abs=1e-4)
+    assert float(e2) == pytest.approx(e, abs=1e-6)
+    assert float(n2) == pytest.approx(n, abs=1e-6)
     assert float(a2) == alt
 
 
