@@ -405,7 +405,7 @@ class _SerialTransport(_Transport):
     """pyserial port read in a thread; bytes handed to the event loop thread-safely."""
 
     def __init__(self, ep: Endpoint, loop: asyncio.AbstractEventLoop, on_bytes: Any) -> None:
-        import serial  # pyserial, a pymavlink dependency
+        import serial  # pyserial (a dependency of companion)
 
         try:
             self.port = serial.Serial(ep.device, ep.baud, timeout=0.1, write_timeout=1.0)
