@@ -70,6 +70,17 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="also run the reference's asynchronous loop (slow, per-particle) for N seeds",
     )
+    ap.add_argument(
+        "--async-from",
+        default=None,
+        help="reuse the asynchronous-loop final costs of an earlier result JSON of this script",
+    )
+    ap.add_argument(
+        "--blocks",
+        default=None,
+        help="comma list of gbest_blocks values to compare (first = main result; "
+        "default: planner.toml's)",
+    )
     args = ap.parse_args(argv)
 
     from scipy.stats import mannwhitneyu
@@ -81,7 +92,34 @@ def main(argv: list[str] | None = None) -> int:
 
     world = load_world("spso-christmas")
     problem = build_problem(world, "reference", encoding="spherical", profile="spso", init="spso")
-    params = load_params("spso", "reference")
+    import msgspec
+
+    base = load_params("spso", "reference")
+    blocks = [int(b) for b in args.blocks.split(",")] if args.blocks else [base.gbest_blocks]
+    params = msgspec.structs.replace(base, gbest_blocks=blocks[0])
+    variants = {}
+    for b in blocks[1:]:
+        vp = msgspec.structs.replace(base, gbest_blocks=b)
+        vr = [
+            run_optimizer(
+                "spso",
+                problem,
+                seed=seed,
+                population=args.population,
+                iterations=args.iterations,
+                params=vp,
+            )
+            for seed in parse_seeds(args.seeds, args.first_seed)
+        ]
+        variants[b] = {
+            "final_costs": [r.best_cost for r in vr],
+            "final_cost": summary(r.best_cost for r in vr),
+            "cpu_time_s": summary(float(r.extra["cpu_time_s"]) for r in vr),  # type: ignore[arg-type]
+            "wall_time_s": summary(r.wall_time_s for r in vr),
+        }
+        print(
+            f"gbest_blocks {b}: median {variants[b]['final_cost']['median']:.2f}", file=sys.stderr
+        )
     runs = []
     for seed in parse_seeds(args.seeds, args.first_seed):
         res = run_optimizer(
@@ -112,15 +150,36 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
     finals = [r["final_cost"] for r in runs]
-    async_finals = []
-    for seed in parse_seeds(args.async_seeds, args.first_seed):
+    async_finals: list[float] = []
+    async_seeds = parse_seeds(args.async_seeds, args.first_seed)
+    async_source = "this run"
+    if args.async_from:
+        import json
+        from pathlib import Path
+
+        prev = json.loads(Path(args.async_from).read_text())["asynchronous_reference_loop"]
+        async_finals, async_seeds = list(prev["final_costs"]), list(prev["seeds"])
+        async_source = args.async_from
+    for seed in async_seeds if not args.async_from else []:
         async_finals.append(run_async_reference(problem, seed, args.population, args.iterations))
         print(f"async seed {seed}: final {async_finals[-1]:.2f}", file=sys.stderr)
-    mw_async = (
-        mannwhitneyu(finals, async_finals, alternative="two-sided")
-        if len(async_finals) > 1 and len(finals) > 1
-        else None
-    )
+
+    def vs_async(values: list[float]) -> dict[str, float] | None:
+        if len(async_finals) > 1 and len(values) > 1:
+            r = mannwhitneyu(values, async_finals, alternative="two-sided")
+            return {"U": float(r.statistic), "p": float(r.pvalue)}
+        return None
+
+    def vs_ref(values: list[float]) -> dict[str, float] | None:
+        if len(values) > 1:
+            r = mannwhitneyu(values, REFERENCE_COSTS, alternative="two-sided")
+            return {"U": float(r.statistic), "p": float(r.pvalue)}
+        return None
+
+    mw_async = vs_async(finals)
+    for v in variants.values():
+        v["mannwhitney_vs_async"] = vs_async(v["final_costs"])
+        v["mannwhitney_vs_reference"] = vs_ref(v["final_costs"])
     mw = mannwhitneyu(finals, REFERENCE_COSTS, alternative="two-sided") if len(finals) > 1 else None
     ref = summary(REFERENCE_COSTS)
     ours = summary(finals)
@@ -162,13 +221,13 @@ def main(argv: list[str] | None = None) -> int:
             / float(np.median([r["cpu_time_s"] for r in runs])),
         },
         "asynchronous_reference_loop": {
-            "seeds": parse_seeds(args.async_seeds, args.first_seed),
+            "source": async_source,
+            "seeds": async_seeds,
             "final_costs": async_finals,
             "final_cost": summary(async_finals),
-            "mannwhitney_u_two_sided_vs_sync": None
-            if mw_async is None
-            else {"U": float(mw_async.statistic), "p": float(mw_async.pvalue)},
+            "mannwhitney_u_two_sided_vs_main": mw_async,
         },
+        "gbest_blocks_variants": variants,
         "runs": runs,
     }
     write_json(args.out, payload)

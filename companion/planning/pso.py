@@ -14,6 +14,10 @@ best, ``cost_history[k]`` = best after iteration ``k``, block random draws, stop
 
 from __future__ import annotations
 
+from typing import Annotated
+
+import msgspec
+
 from companion.planning.problem import OptimResult, SearchProblem
 from companion.planning.swarm import ProgressCallback, SwarmParams, run_swarm
 
@@ -22,6 +26,8 @@ __all__ = ["PsoParams", "run_pso"]
 
 class PsoParams(SwarmParams, kw_only=True, forbid_unknown_fields=True):
     """Cartesian PSO parameters; defaults = the reference setting (``[pso]`` in planner.toml)."""
+
+    gbest_blocks: Annotated[int, msgspec.Meta(ge=1)] = 5
 
 
 def run_pso(

@@ -13,19 +13,29 @@ covers all three.
 
 Deliberate deviations (see ``companion/planning/swarm.py``):
 
-1. synchronous global-best update (vectorised) instead of the reference's per-particle
-   asynchronous update; ``benchmarks/spso_reference.py`` compares the final-cost
-   distribution with the reference Octave runs (4702.19, 4741.02, 4686.30);
+1. block-asynchronous global-best update instead of the reference's per-particle one: the
+   swarm moves in ``gbest_blocks`` (default 5) consecutive vectorised blocks and the global
+   best is updated after each block. ``gbest_blocks = 1`` is the fully synchronous update
+   DESIGN.md allows, but on ``spso-christmas`` its final costs are significantly higher than
+   those of the exact asynchronous loop (30 vs 10 seeds, Mann-Whitney p = 0.006, median
+   4753 vs 4700); 5 blocks are not (p = 0.09; 10 blocks: p = 0.74). See
+   ``benchmarks/spso_reference.py`` and ``docs/bench-global.md``; the reference Octave runs
+   are 4702.19, 4741.02, 4686.30;
 2. ``cost_history[k]`` is the best cost after iteration ``k`` (the reference's ``BestCost``
    lags one iteration, a recording quirk);
 3. random numbers drawn in ``(P, D)`` blocks, not ``rand(1, n)`` per particle/component;
 4. initialisation gives up after ``max_init_passes`` passes (the reference loops forever).
 
 In the paper setting (paper section 3.5: population 1000, inertia linear 0.7 -> 0.1,
-``eta1 = 1.3``, ``eta2 = 1.5``, psi in (-pi/4, pi/4) set by the problem) use ``[spso.paper]``.
+``eta1 = 1.3``, ``eta2 = 1.5``, psi in (-pi/4, pi/4) set by the problem) use ``[spso.paper]``
+(synchronous global best, like ASPSO there).
 """
 
 from __future__ import annotations
+
+from typing import Annotated
+
+import msgspec
 
 from companion.planning.problem import OptimResult, SearchProblem
 from companion.planning.swarm import ProgressCallback, SwarmParams, run_swarm
@@ -35,6 +45,8 @@ __all__ = ["SpsoParams", "run_spso"]
 
 class SpsoParams(SwarmParams, kw_only=True, forbid_unknown_fields=True):
     """SPSO parameters; defaults = ``SPSO_MAIN.m`` (``[spso]`` in planner.toml)."""
+
+    gbest_blocks: Annotated[int, msgspec.Meta(ge=1)] = 5
 
 
 def run_spso(

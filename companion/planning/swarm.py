@@ -8,11 +8,14 @@ is no Python loop over particles.
 
 Deliberate deviations from the reference, shared by every algorithm built on this core:
 
-* **Synchronous global best.** The reference updates the global best particle by particle
-  inside the sweep (asynchronous, later particles already see it). Here the whole swarm moves
-  with the global best of the previous iteration, then personal and global bests are updated
-  at once. DESIGN.md section 3 allows this; ``benchmarks/spso_reference.py`` checks that the
-  final-cost distribution still matches the reference Octave runs.
+* **Synchronous / block-asynchronous global best.** The reference updates the global best
+  particle by particle inside the sweep (asynchronous, later particles already see it). Here
+  the swarm moves in ``gbest_blocks`` consecutive vectorised blocks (1 = fully synchronous:
+  the whole swarm moves with the previous iteration's global best), and personal and global
+  bests are updated after each block. ``benchmarks/spso_reference.py`` shows that the fully
+  synchronous update lowers SPSO's final quality on ``spso-christmas`` significantly, while
+  5-10 blocks match the exact asynchronous loop; SPSO/PSO default to 5 blocks in the
+  reference setting, the paper setting uses 1.
 * **Cost history.** The reference records ``BestCost(it)`` at the *start* of iteration ``it``
   (a one-iteration lag, so the last improvement is never recorded). Here
   ``cost_history[k]`` is the best cost *after* iteration ``k`` and ``cost_history[0]`` the best
@@ -76,6 +79,10 @@ class SwarmParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     ``inertia = "damp"``: ``w_k = w * w_damp**(k-1)`` (reference SPSO, w = 1, damp 0.98);
     ``inertia = "linear"``: ``w`` falls linearly from ``w`` at the first iteration to ``w_end``
     at the last (paper section 3.5: 0.7 -> 0.1).
+    ``gbest_blocks = 1``: synchronous global best (whole swarm per update); ``B > 1``: the swarm
+    is moved in B consecutive blocks and the global best is updated after each block (a
+    vectorised approximation of the reference's asynchronous update; B = population is the
+    reference's particle-by-particle order).
     """
 
     population: PosInt = 500
@@ -89,6 +96,7 @@ class SwarmParams(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     max_init_passes: PosInt = 1000
     mirror_velocity: bool = True
     max_evaluations: Annotated[int, msgspec.Meta(ge=1)] | None = None
+    gbest_blocks: PosInt = 1
 
 
 class ProgressCallback(Protocol):
@@ -355,15 +363,42 @@ def run_swarm(
         iterations = budget.fit(evaluate.remaining() or 0, upper)
 
     weights = inertia_schedule(params, iterations)
+    n_blocks = min(max(params.gbest_blocks, 1), pop)
+    bounds = np.linspace(0, pop, n_blocks + 1).round().astype(int)
+    blocks = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
     done = 0
     for it in range(1, iterations + 1):
         rem = evaluate.remaining()
         if rem is not None and rem < pop:
             break
-        swarm.v = velocity_update(rng, swarm, float(weights[it - 1]), params.c1, params.c2, vel_max)
-        swarm.x, swarm.v = move_and_mirror(swarm.x, swarm.v, lo, hi, mirror=params.mirror_velocity)
-        swarm.cost = evaluate(swarm.x)
-        update_bests(swarm)
+        w_it = float(weights[it - 1])
+        if params.gbest_blocks <= 1:
+            swarm.v = velocity_update(rng, swarm, w_it, params.c1, params.c2, vel_max)
+            swarm.x, swarm.v = move_and_mirror(
+                swarm.x, swarm.v, lo, hi, mirror=params.mirror_velocity
+            )
+            swarm.cost = evaluate(swarm.x)
+            update_bests(swarm)
+        else:
+            for sl in blocks:
+                sub = Swarm(
+                    swarm.x[sl],
+                    swarm.v[sl],
+                    swarm.cost[sl],
+                    swarm.pbest_x[sl],
+                    swarm.pbest_cost[sl],
+                    swarm.gbest_x,
+                    swarm.gbest_cost,
+                )
+                v = velocity_update(rng, sub, w_it, params.c1, params.c2, vel_max)
+                swarm.x[sl], swarm.v[sl] = move_and_mirror(
+                    sub.x, v, lo, hi, mirror=params.mirror_velocity
+                )
+                swarm.cost[sl] = evaluate(swarm.x[sl])
+                sub.cost = swarm.cost[sl]
+                sub.x = swarm.x[sl]
+                update_bests(sub)  # pbest_x/pbest_cost are views: updated in place
+                swarm.gbest_x, swarm.gbest_cost = sub.gbest_x, sub.gbest_cost
         if extra_step is not None:
             extra_step(swarm, it, iterations, rng, evaluate)
         history.append(swarm.gbest_cost)

@@ -124,7 +124,11 @@ def test_feature_switches() -> None:
     assert res.evaluations == 60 * (res.init_passes + 40)
     assert res.extra["de_trials"] == 0 and res.extra["cauchy_trials"] == 0
     # with every feature off ASPSO is the swarm core with ASPSO's inertia/accelerations
-    same = run_spso(prob, SpsoParams(**{**SMALL, "inertia": "linear", "w": 0.7, "c1": 1.3}), seed=4)
+    same = run_spso(
+        prob,
+        SpsoParams(**{**SMALL, "inertia": "linear", "w": 0.7, "c1": 1.3, "gbest_blocks": 1}),
+        seed=4,
+    )
     np.testing.assert_array_equal(res.cost_history, same.cost_history)
     # env_init draws the initial swarm from init_lo/init_hi (here a box around the optimum)
     on = run_aspso(prob, AspsoParams(**SMALL, de_phase=False, cauchy_phase=False), seed=4)

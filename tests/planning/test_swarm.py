@@ -181,3 +181,22 @@ def test_progress_callback() -> None:
         progress=lambda i, k, b: seen.append((i, k, b)),
     )
     assert [s[0] for s in seen] == [1, 2, 3, 4, 5] and all(s[1] == 5 for s in seen)
+
+
+@pytest.mark.parametrize("blocks", [2, 7, 40])
+def test_block_asynchronous_global_best(blocks: int) -> None:
+    prob = Box()
+    p = SwarmParams(population=40, iterations=30, gbest_blocks=blocks)
+    a = run_swarm(prob, p, algorithm="t", seed=5)
+    b = run_swarm(prob, p, algorithm="t", seed=5)
+    np.testing.assert_array_equal(a.cost_history, b.cost_history)
+    assert (np.diff(a.cost_history) <= 0).all()
+    assert a.evaluations == 40 * (a.init_passes + 30)
+    assert prob.objective(a.best_x[None])[0] == pytest.approx(a.best_cost)
+    assert a.best_cost < 0.05
+    # one evaluation call per block per iteration
+    calls_before = prob.calls
+    run_swarm(
+        prob, SwarmParams(population=40, iterations=3, gbest_blocks=blocks), algorithm="t", seed=1
+    )
+    assert prob.calls - calls_before >= 3 * blocks
