@@ -43,7 +43,10 @@ def _check_flight(summary: dict[str, object], out: Path) -> None:
     assert summary["collision"] is False
     assert summary["avoidance_episodes"] >= 2  # the encounters really cut the path
     assert summary["min_obstacle_clearance_m"] > 5.0
-    assert summary["min_terrain_clearance_agl_m"] > 0.0
+    # never below the terrain (touchdown is at 0 AGL), and en route well above it: the plan
+    # keeps a_min = 50 m, the avoider's terrain floor 30 m
+    assert summary["min_terrain_clearance_agl_m"] > -0.5
+    assert summary["min_terrain_clearance_en_route_agl_m"] > 20.0
     log = read_flight_log(out / "flight_log.jsonl")
     kinds = [r["kind"] for r in log]
     assert kinds[0] == "start" and kinds[-1] == "shutdown"

@@ -143,7 +143,8 @@ async def run_demo(cfg: DemoConfig) -> dict[str, Any]:
             else None
         )
         monitor_task = asyncio.create_task(
-            _monitor(sim, world, oworld, clock, truth), name="demo-truth"
+            _monitor(sim, world, oworld, clock, truth, lambda: str(service.sm.state)),
+            name="demo-truth",
         )
         outcome = "timeout"
         try:
@@ -335,7 +336,12 @@ async def _request(
 
 
 async def _monitor(
-    sim: Any, world: Any, oworld: ObstacleWorld, clock: ScaledClock, truth: list[dict[str, Any]]
+    sim: Any,
+    world: Any,
+    oworld: ObstacleWorld,
+    clock: ScaledClock,
+    truth: list[dict[str, Any]],
+    service_state: Callable[[], str],
 ) -> None:
     """Sample the simulator's true state every 0.1 simulated seconds."""
     while True:
@@ -357,6 +363,7 @@ async def _monitor(
                 "armed": float(st.armed),
                 "landed": float(st.landed),
                 "mode": st.mode,
+                "service_state": service_state(),
             }
         )
 
@@ -368,6 +375,9 @@ def _truth_summary(
     clear = [r["obstacle_clearance_m"] for r in truth if math.isfinite(r["obstacle_clearance_m"])]
     min_clear = min(clear) if clear else None
     min_agl = min(r["agl_m"] for r in airborne) if airborne else None
+    # en route = between takeoff and landing (the clearance the planner and the avoider own)
+    en_route = [r for r in truth if r["service_state"] in ("mission", "avoiding", "resuming")]
+    min_agl_route = min(r["agl_m"] for r in en_route) if en_route else None
     goal_xy = np.asarray(sc.goal_agl[:2], float)
     reached = False
     if service.mission is not None and truth:
@@ -390,6 +400,9 @@ def _truth_summary(
         "min_obstacle_clearance_m": None if min_clear is None else round(min_clear, 2),
         "collision": bool(min_clear is not None and min_clear <= 0),
         "min_terrain_clearance_agl_m": None if min_agl is None else round(min_agl, 2),
+        "min_terrain_clearance_en_route_agl_m": (
+            None if min_agl_route is None else round(min_agl_route, 2)
+        ),
         "avoidance_episodes": len(service.episodes),
         "truth_samples": len(truth),
     }
