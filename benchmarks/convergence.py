@@ -73,11 +73,12 @@ def plot(path: Path, grid: np.ndarray, curves: dict[str, dict[str, dict[str, lis
             ax.fill_between(grid, q1, q3, color=colours.get(alg), alpha=0.2, linewidth=0)
             if np.isfinite(q1).any():
                 lows.append(np.nanmin(q1))
-            if np.isfinite(med[-1]):
-                finals.append(med[-1])
+            early = med[len(med) // 10 :]
+            if np.isfinite(early).any():
+                finals.append(np.nanmax(early))  # y range: from 10 % of the budget on
         if lows and finals:
             lo, top = min(lows), max(finals)
-            ax.set_ylim(lo - 0.02 * abs(lo), top + 0.25 * (top - lo) + 1e-9)
+            ax.set_ylim(lo - 0.01 * abs(lo), top + 0.05 * (top - lo) + 1e-9)
         ax.set_title(f"{s} (median, IQR band)")
         ax.set_xlabel("objective evaluations")
         ax.set_ylabel("best cost")
