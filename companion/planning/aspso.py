@@ -37,8 +37,9 @@ Readings and choices (the paper leaves them open):
   (``cauchy_form = "pdf"``); with ``x0 = 0``, ``gamma = 0.01`` it gives a relative step of at
   most about 0.3-0.4 % for the top-ranked particles, i.e. a small disturbance that shrinks
   towards the best, as the text describes. (``gamma = 0.1``, steps of 3-6 %, had almost no
-  Cauchy trial accepted on ``paper-4km``: too coarse for a converged swarm.) ``cauchy_form = "cdf"`` (``0.5 + atan((R_p - x0)/gamma)/pi``) is
-  the other reading, kept for comparison. The step is multiplicative as printed, so a
+  Cauchy trial accepted on ``paper-4km``: too coarse for a converged swarm.)
+  ``cauchy_form = "cdf"`` (``0.5 + atan((R_p - x0)/gamma)/pi``) is the other reading, kept
+  for comparison. The step is multiplicative as printed, so a
   variable at exactly 0 is not perturbed.
 * ``de_target = "pbest"`` (default) mutates personal bests as above; ``"position"`` is the
   other reading (mutate current positions, greedy against the current cost, the accepted
