@@ -125,6 +125,7 @@ class Terrain:
     lookup: Lookup = "bilinear"
     peaks: tuple[Peak, ...] = field(default_factory=tuple)
     _table: FloatArray = field(init=False, repr=False, compare=False)
+    _coef: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.grid.ndim != 2 or min(self.grid.shape) < 2:
@@ -145,6 +146,20 @@ class Terrain:
             table = table + peaks_height_m(self.peaks, xs[None, :], ys[:, None])
         table.setflags(write=False)
         object.__setattr__(self, "_table", table.ravel())
+        # Bilinear coefficients per cell, packed so that one gather serves a lookup:
+        # coef[i*cols + j] = (h00, h01 - h00, h10, h11 - h10) of the cell whose lower-left node
+        # is (i, j). The differences are the ones the bilinear formula takes, so a lookup gives
+        # bit-for-bit the value of the four-gather form (the last row/column stay unused).
+        coef = np.zeros((0, 4), dtype=np.float64)
+        if self.lookup == "bilinear":
+            cells = np.zeros((rows, cols, 4), dtype=np.float64)
+            cells[:-1, :-1, 0] = table[:-1, :-1]
+            cells[:-1, :-1, 1] = table[:-1, 1:] - table[:-1, :-1]
+            cells[:-1, :-1, 2] = table[1:, :-1]
+            cells[:-1, :-1, 3] = table[1:, 1:] - table[1:, :-1]
+            coef = cells.reshape(rows * cols, 4)
+        coef.setflags(write=False)
+        object.__setattr__(self, "_coef", coef)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -161,17 +176,70 @@ class Terrain:
             self.origin_y_m + (rows - 1) * self.cell_m,
         )
 
+    def grid_coords(self, x_m: FloatArray, y_m: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Fractional grid coordinates (column u, row v) of ENU (x, y), as the lookups use."""
+        inv = 1.0 / self.cell_m
+        u = (x_m - self.origin_x_m) * inv if self.cell_m != 1.0 else x_m - self.origin_x_m
+        v = (y_m - self.origin_y_m) * inv if self.cell_m != 1.0 else y_m - self.origin_y_m
+        return np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64)
+
+    def bilinear_uv(self, u: FloatArray, v: FloatArray, *, clip: bool = True) -> FloatArray:
+        """Bilinear height of the rasterised DEM + peaks at grid coordinates (u, v).
+
+        ``u`` and ``v`` are overwritten (used as scratch). ``clip=False`` skips the clamp to the
+        grid, which is only valid when ``0 <= u < cols - 1`` and ``0 <= v < rows - 1`` for
+        every point (the caller's guarantee); the result is then the same, bit for bit.
+        """
+        rows, cols = self.shape
+        if clip:
+            np.clip(u, 0.0, cols - 1.0, out=u)
+            np.clip(v, 0.0, rows - 1.0, out=v)
+        # floor == int truncation for u >= 0; in float64 the cell index and the fractions are
+        # exactly those of the integer form
+        j0 = np.floor(u)
+        i0 = np.floor(v)
+        if clip:
+            np.minimum(j0, cols - 2.0, out=j0)
+            np.minimum(i0, rows - 2.0, out=i0)
+        u -= j0
+        v -= i0
+        i0 *= cols
+        i0 += j0
+        c = self._coef.take(i0.astype(np.intp), axis=0)
+        top = c[..., 1] * u
+        top += c[..., 0]
+        h = c[..., 3] * u
+        h += c[..., 2]
+        h -= top
+        h *= v
+        h += top
+        return h
+
     def _lookup(self, table: FloatArray, x_m: npt.ArrayLike, y_m: npt.ArrayLike) -> FloatArray:
         x = np.asarray(x_m, dtype=np.float64)
         y = np.asarray(y_m, dtype=np.float64)
         rows, cols = self.shape
-        inv = 1.0 / self.cell_m
-        u = (x - self.origin_x_m) * inv if self.cell_m != 1.0 else x - self.origin_x_m
-        v = (y - self.origin_y_m) * inv if self.cell_m != 1.0 else y - self.origin_y_m
+        u, v = self.grid_coords(x, y)
         if self.lookup == "nearest_spso":
             j = np.clip(round_half_away(u), 0, cols - 1).astype(np.intp)
             i = np.clip(round_half_away(v), 0, rows - 1).astype(np.intp)
             return table[i * cols + j]
+        if table is self._table:
+            # u, v are fresh arrays (scratch for bilinear_uv); bring them to one 1-D shape
+            shape = np.broadcast_shapes(u.shape, v.shape)
+            if u.shape != shape or u.ndim == 0:
+                u = np.array(np.broadcast_to(u, shape))
+            if v.shape != shape or v.ndim == 0:
+                v = np.array(np.broadcast_to(v, shape))
+            uf, vf = u.reshape(-1), v.reshape(-1)
+            n = uf.size
+            chunk = 32768  # cache-sized blocks: about twice as fast as whole-array passes
+            if n <= 2 * chunk:
+                return self.bilinear_uv(uf, vf).reshape(shape)
+            out = np.empty(n, dtype=np.float64)
+            for b in range(0, n, chunk):
+                out[b : b + chunk] = self.bilinear_uv(uf[b : b + chunk], vf[b : b + chunk])
+            return out.reshape(shape)
         u = np.clip(u, 0.0, cols - 1.0)
         v = np.clip(v, 0.0, rows - 1.0)
         j0 = np.minimum(u.astype(np.intp), cols - 2)

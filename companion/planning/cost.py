@@ -286,6 +286,12 @@ class PaperCost:
             val = -0.5 * self._da * np.log(np.where(inside, arg, 1.0))
         return np.asarray(np.where(inside, np.maximum(val, 0.0), np.inf), dtype=np.float64)
 
+    def _inside(self, a: FloatArray) -> npt.NDArray[np.bool_]:
+        """Where :meth:`altitude_cost` is finite (same float formula)."""
+        arg = (self._da - 2.0 * np.abs(a - self._a_best)) / self._da
+        with np.errstate(invalid="ignore"):
+            return (a >= self._a_min) & (a <= self._a_max) & (arg > 0)
+
     def threat_cost(self, d_o: npt.ArrayLike, radius_m: float) -> FloatArray:
         """Eqs. (8)-(10) with ``B = exp(theta_r/(1-theta_r)) - 1``."""
         p = self.params
@@ -300,30 +306,159 @@ class PaperCost:
         b = np.where(tr >= 1.0, np.inf, b)
         return np.asarray(np.where(d >= outer, 0.0, np.where(d <= inner, np.inf, b)))
 
-    def _segment_samples(
-        self, x: FloatArray, y: FloatArray, z_amsl: FloatArray
-    ) -> tuple[FloatArray, npt.NDArray[np.intp]]:
-        """Heights above ground of interior samples of every segment, flattened, and the
-        particle index of each sample."""
+    # samples per block of the segment sampling: blocks of this size stay in the CPU cache
+    _block_samples = 32768
+
+    def _segment_band(
+        self,
+        x: FloatArray,
+        y: FloatArray,
+        z_amsl: FloatArray,
+        lh: FloatArray,
+        *,
+        exact: bool,
+    ) -> tuple[FloatArray, FloatArray]:
+        """F2 over the interior samples of every segment and the band violations among them,
+        per path (``(P,)`` each).
+
+        A segment of horizontal length ``lh`` gets ``k = max(ceil(lh/step), 1)`` parts and the
+        samples ``t = j/k``, ``j = 1..k-1``, at ``(x0 + t dx, y0 + t dy, z0 + t dz)``: the same
+        floating-point operations as a flat per-sample loop, so every sample height above
+        ground is the same bit for bit. Segments are processed in cache-sized blocks of
+        similar sample counts laid out as ``(segments, K)`` grids (broadcasting instead of
+        per-sample index arrays), ``K`` depending only on the segment's own count; rows shorter
+        than ``K`` repeat their last sample, whose extra contributions are subtracted again.
+
+        The band test of a segment uses its lowest and highest sample only: ``A(a)`` is finite
+        exactly on an interval of ``a`` (the float formula of eq. 6 is monotone on each side of
+        ``a_best``), so all samples are inside iff those two are. ``exact=False`` (the strict
+        total) then skips the remaining segments of a path once it is infeasible and counts
+        one violation per failed segment; ``exact=True`` counts every violating sample and
+        sums ``A`` over the others as :meth:`altitude_cost` does.
+        """
         p, n_pts = x.shape
-        dx = np.diff(x, axis=1)
-        dy = np.diff(y, axis=1)
-        dz = np.diff(z_amsl, axis=1)
-        lh = np.sqrt(dx * dx + dy * dy)
-        k = np.maximum(np.ceil(lh / self.sample_step_m), 1.0).astype(np.intp)
-        cnt = (k - 1).ravel()
-        total = int(cnt.sum())
-        if total == 0:
-            return np.empty(0), np.empty(0, dtype=np.intp)
-        seg = np.repeat(np.arange(cnt.size), cnt)
-        start = np.cumsum(cnt) - cnt
-        j = np.arange(total) - np.repeat(start, cnt) + 1
-        t = j / np.repeat(k.ravel(), cnt)
-        sx = x[:, :-1].ravel()[seg] + t * dx.ravel()[seg]
-        sy = y[:, :-1].ravel()[seg] + t * dy.ravel()[seg]
-        sz = z_amsl[:, :-1].ravel()[seg] + t * dz.ravel()[seg]
-        a = sz - self.world.terrain.height_m(sx, sy)
-        return a, seg // (n_pts - 1)
+        ns = n_pts - 1
+        f2 = np.zeros(p)
+        viol = np.zeros(p)
+        dx = np.diff(x, axis=1).ravel()
+        dy = np.diff(y, axis=1).ravel()
+        dz = np.diff(z_amsl, axis=1).ravel()
+        kseg = np.maximum(np.ceil(lh.ravel() / self.sample_step_m), 1.0)
+        cnt = kseg - 1.0
+        n_live = int(np.count_nonzero(cnt))
+        if n_live == 0:
+            return f2, viol
+        # grid width of a segment: the smallest rung >= its sample count on a fixed ladder
+        # (8, 16, .., 64, then +12.5 % steps), so a segment's arithmetic never depends on the
+        # other paths in the batch (total() and evaluate() agree bit for bit)
+        ladder = [8.0]
+        cmax = float(cnt.max())
+        while ladder[-1] < cmax:
+            w = ladder[-1]
+            ladder.append(w + 8.0 if w < 64.0 else 8.0 * math.ceil(w * 1.125 / 8.0))
+        rungs = np.asarray(ladder)
+        width = np.where(cnt > 0, rungs[np.searchsorted(rungs, cnt)], 0.0)
+        order = np.argsort(-width, kind="stable")[:n_live]
+        ws = width[order]
+        x0 = x[:, :-1].ravel()
+        y0 = y[:, :-1].ravel()
+        z0 = z_amsl[:, :-1].ravel()
+        terrain = self.world.terrain
+        rows, cols = terrain.shape
+        bilinear = terrain.lookup == "bilinear"
+        inv = 1.0 / terrain.cell_m
+        ox, oy = terrain.origin_x_m, terrain.origin_y_m
+        clip = True
+        if bilinear:
+            # No clamping needed when every node is inside the grid with a margin: samples lie
+            # between their segment's nodes up to rounding (~1e-12 cells). With the origin at
+            # 0, nodes at x >= 0 (y >= 0) give samples at x >= 0 exactly (x0 + t (x1 - x0)
+            # rounds to >= 0 for t in [0, 1]), so the map edge itself needs no margin.
+            u, v = terrain.grid_coords(x, y)
+            margin = 1e-6
+            lo_x = float(x.min()) >= 0.0 if ox == 0.0 else float(u.min()) >= margin
+            lo_y = float(y.min()) >= 0.0 if oy == 0.0 else float(v.min()) >= margin
+            clip = not (
+                lo_x
+                and lo_y
+                and float(u.max()) <= cols - 1.0 - margin
+                and float(v.max()) <= rows - 1.0 - margin
+            )
+        a_best, da = self._a_best, self._da
+        jj = np.arange(1.0, rungs[-1] + 1.0)
+        alive = np.ones(p, dtype=bool)
+        seg_f2 = np.zeros(cnt.size)
+        seg_bad = np.zeros(cnt.size)
+        block = self._block_samples
+        neg = -ws
+        i = 0
+        while i < n_live:
+            kk = int(ws[i])
+            end = int(np.searchsorted(neg, -kk, side="right"))
+            end = min(end, i + max(1, block // kk))
+            idx = order[i:end]
+            i = end
+            if not exact:
+                idx = idx[alive[idx // ns]]
+                if idx.size == 0:
+                    continue
+            c_g = cnt[idx]
+            c_col = c_g[:, None]
+            t = np.minimum(jj[None, :kk], c_col)
+            t /= kseg[idx][:, None]
+            sx = t * dx[idx][:, None]
+            sx += x0[idx][:, None]
+            sy = t * dy[idx][:, None]
+            sy += y0[idx][:, None]
+            t *= dz[idx][:, None]
+            t += z0[idx][:, None]
+            a = t  # z AMSL of the samples, then their height above ground
+            if bilinear:
+                if ox != 0.0:
+                    sx -= ox
+                if oy != 0.0:
+                    sy -= oy
+                if terrain.cell_m != 1.0:
+                    sx *= inv
+                    sy *= inv
+                a -= terrain.bilinear_uv(sx, sy, clip=clip)
+            else:
+                a -= terrain.height_m(sx, sy)
+            amin = a.min(axis=1)
+            amax = a.max(axis=1)
+            ok = self._inside(amin) & self._inside(amax)
+            last = (c_g - 1.0).astype(np.intp)[:, None]
+            extra = kk - c_g  # repeated copies of the last sample in each row
+            if exact and not ok.all():
+                fail = np.flatnonzero(~ok)
+                af = self.altitude_cost(a[fail])
+                bad = ~np.isfinite(af)
+                nb = (
+                    bad.sum(axis=1)
+                    - extra[fail] * np.take_along_axis(bad, last[fail], axis=1)[:, 0]
+                )
+                af[bad] = 0.0
+                sf = af.sum(axis=1) - extra[fail] * np.take_along_axis(af, last[fail], axis=1)[:, 0]
+                seg_bad[idx[fail]] = nb
+                seg_f2[idx[fail]] = sf
+            elif not ok.all():
+                fail = np.flatnonzero(~ok)
+                seg_bad[idx[fail]] = 1.0
+                alive[idx[fail] // ns] = False
+            # eq. (6) on the samples (log of the same argument; inf rows are left out)
+            a -= a_best
+            np.abs(a, out=a)
+            a *= 2.0
+            np.subtract(da, a, out=a)
+            a /= da
+            with np.errstate(divide="ignore", invalid="ignore"):
+                np.log(a, out=a)
+                lg = a.sum(axis=1) - extra * np.take_along_axis(a, last, axis=1)[:, 0]
+            good = np.flatnonzero(ok)
+            seg_f2[idx[good]] = (-0.5 * da) * lg[good]
+        f2 = seg_f2.reshape(p, ns).sum(axis=1)
+        viol = seg_bad.reshape(p, ns).sum(axis=1)
+        return f2, viol
 
     def total(
         self, nodes_agl: FloatArray, start_agl: FloatArray, goal_agl: FloatArray
@@ -379,12 +514,15 @@ class PaperCost:
         else:
             rows = np.flatnonzero((viol_band == 0) & (viol_thr == 0))
         if rows.size:
-            a_s, pid = self._segment_samples(x[rows], y[rows], z[rows])
-            asmp = self.altitude_cost(a_s)
-            bad_s = ~np.isfinite(asmp)
-            pid = rows[pid]
-            viol_band += np.bincount(pid, weights=bad_s.astype(np.float64), minlength=np_)
-            f2 += np.bincount(pid, weights=np.where(bad_s, 0.0, asmp), minlength=np_)
+            exact = complete or self.penalty
+            if rows.size == np_:
+                f2_s, viol_s = self._segment_band(x, y, z, lh, exact=exact)
+                f2 += f2_s
+                viol_band += viol_s
+            else:
+                f2_s, viol_s = self._segment_band(x[rows], y[rows], z[rows], lh[rows], exact=exact)
+                f2[rows] += f2_s
+                viol_band[rows] += viol_s
 
         # F4: turning between consecutive non-degenerate horizontal projections, climb-angle
         # changes between consecutive non-degenerate 3-D segments
