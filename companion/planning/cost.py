@@ -384,78 +384,86 @@ class PaperCost:
                 and float(u.max()) <= cols - 1.0 - margin
                 and float(v.max()) <= rows - 1.0 - margin
             )
-        a_best, da = self._a_best, self._da
+        a_best, half = self._a_best, 0.5 * self._da
         jj = np.arange(1.0, rungs[-1] + 1.0)
         alive = np.ones(p, dtype=bool)
         seg_f2 = np.zeros(cnt.size)
         seg_bad = np.zeros(cnt.size)
+        # per-segment values, packed so that a block needs one gather
+        prm = np.stack([cnt, kseg, dx, x0, dy, y0, dz, z0], axis=1)
+        scale = terrain.cell_m != 1.0
         block = self._block_samples
         neg = -ws
         i = 0
-        while i < n_live:
-            kk = int(ws[i])
-            end = int(np.searchsorted(neg, -kk, side="right"))
-            end = min(end, i + max(1, block // kk))
-            idx = order[i:end]
-            i = end
-            if not exact:
-                idx = idx[alive[idx // ns]]
-                if idx.size == 0:
-                    continue
-            c_g = cnt[idx]
-            c_col = c_g[:, None]
-            t = np.minimum(jj[None, :kk], c_col)
-            t /= kseg[idx][:, None]
-            sx = t * dx[idx][:, None]
-            sx += x0[idx][:, None]
-            sy = t * dy[idx][:, None]
-            sy += y0[idx][:, None]
-            t *= dz[idx][:, None]
-            t += z0[idx][:, None]
-            a = t  # z AMSL of the samples, then their height above ground
-            if bilinear:
-                if ox != 0.0:
-                    sx -= ox
-                if oy != 0.0:
-                    sy -= oy
-                if terrain.cell_m != 1.0:
-                    sx *= inv
-                    sy *= inv
-                a -= terrain.bilinear_uv(sx, sy, clip=clip)
-            else:
-                a -= terrain.height_m(sx, sy)
-            amin = a.min(axis=1)
-            amax = a.max(axis=1)
-            ok = self._inside(amin) & self._inside(amax)
-            last = (c_g - 1.0).astype(np.intp)[:, None]
-            extra = kk - c_g  # repeated copies of the last sample in each row
-            if exact and not ok.all():
-                fail = np.flatnonzero(~ok)
-                af = self.altitude_cost(a[fail])
-                bad = ~np.isfinite(af)
-                nb = (
-                    bad.sum(axis=1)
-                    - extra[fail] * np.take_along_axis(bad, last[fail], axis=1)[:, 0]
-                )
-                af[bad] = 0.0
-                sf = af.sum(axis=1) - extra[fail] * np.take_along_axis(af, last[fail], axis=1)[:, 0]
-                seg_bad[idx[fail]] = nb
-                seg_f2[idx[fail]] = sf
-            elif not ok.all():
-                fail = np.flatnonzero(~ok)
-                seg_bad[idx[fail]] = 1.0
-                alive[idx[fail] // ns] = False
-            # eq. (6) on the samples (log of the same argument; inf rows are left out)
-            a -= a_best
-            np.abs(a, out=a)
-            a *= 2.0
-            np.subtract(da, a, out=a)
-            a /= da
-            with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            while i < n_live:
+                kk = int(ws[i])
+                end = int(np.searchsorted(neg, -kk, side="right"))
+                end = min(end, i + max(1, block // kk))
+                idx = order[i:end]
+                i = end
+                if not exact:
+                    idx = idx[alive[idx // ns]]
+                    if idx.size == 0:
+                        continue
+                g = prm[idx].T[:, :, None]  # (8, G, 1)
+                t = np.minimum(jj[:kk], g[0])
+                t /= g[1]
+                sx = t * g[2]
+                sx += g[3]
+                sy = t * g[4]
+                sy += g[5]
+                t *= g[6]
+                t += g[7]
+                a = t  # z AMSL of the samples, then their height above ground
+                if bilinear:
+                    if ox != 0.0:
+                        sx -= ox
+                    if oy != 0.0:
+                        sy -= oy
+                    if scale:
+                        sx *= inv
+                        sy *= inv
+                    a -= terrain.bilinear_uv(sx, sy, clip=clip)
+                else:
+                    a -= terrain.height_m(sx, sy)
+                amin = a.min(axis=1)
+                amax = a.max(axis=1)
+                # all rows inside when the block's extremes are (interval property)
+                all_ok = bool(self._inside(np.array([amin.min(), amax.max()])).all())
+                ok = None if all_ok else self._inside(amin) & self._inside(amax)
+                c_g = g[0, :, 0]
+                rows_g = np.arange(idx.size)
+                last = (c_g - 1.0).astype(np.intp)
+                extra = kk - c_g  # repeated copies of the last sample in each row
+                if ok is not None:
+                    fail = np.flatnonzero(~ok)
+                    if exact:
+                        af = self.altitude_cost(a[fail])
+                        bad = ~np.isfinite(af)
+                        lf = last[fail]
+                        rf = rows_g[: fail.size]
+                        seg_bad[idx[fail]] = bad.sum(axis=1) - extra[fail] * bad[rf, lf]
+                        af[bad] = 0.0
+                        seg_f2[idx[fail]] = af.sum(axis=1) - extra[fail] * af[rf, lf]
+                    else:
+                        seg_bad[idx[fail]] = 1.0
+                        alive[idx[fail] // ns] = False
+                # eq. (6) on the samples: arg = (da - 2|a - a_best|)/da, computed as
+                # (da/2 - |a - a_best|)/(da/2), which is the same float (scaling by 2 is exact)
+                a -= a_best
+                np.abs(a, out=a)
+                np.subtract(half, a, out=a)
+                a /= half
                 np.log(a, out=a)
-                lg = a.sum(axis=1) - extra * np.take_along_axis(a, last, axis=1)[:, 0]
-            good = np.flatnonzero(ok)
-            seg_f2[idx[good]] = (-0.5 * da) * lg[good]
+                lg = a.sum(axis=1)
+                lg -= extra * a[rows_g, last]
+                lg *= -half
+                if ok is None:
+                    seg_f2[idx] = lg
+                else:
+                    good = np.flatnonzero(ok)
+                    seg_f2[idx[good]] = lg[good]
         f2 = seg_f2.reshape(p, ns).sum(axis=1)
         viol = seg_bad.reshape(p, ns).sum(axis=1)
         return f2, viol
