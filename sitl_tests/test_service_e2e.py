@@ -35,13 +35,13 @@ def _cfg(tmp_path: Path, **kw: object) -> DemoConfig:
     return DemoConfig(**base)  # type: ignore[arg-type]
 
 
-def _check_flight(summary: dict[str, object], out: Path) -> None:
+def _check_flight(summary: dict[str, object], out: Path, min_episodes: int = 2) -> None:
     assert summary["outcome"] == "done", summary
     assert summary["success"] is True
     assert summary["reached_goal"] is True
     assert summary["landed"] is True
     assert summary["collision"] is False
-    assert summary["avoidance_episodes"] >= 2  # the encounters really cut the path
+    assert summary["avoidance_episodes"] >= min_episodes  # the encounters really cut the path
     assert summary["min_obstacle_clearance_m"] > 5.0
     # never below the terrain (touchdown is at 0 AGL), and en route well above it: the plan
     # keeps a_min = 50 m, the avoider's terrain floor 30 m
@@ -130,7 +130,10 @@ async def test_mission_requested_over_mqtt_survives_broker_restart(
     watcher.cancel()
     with pytest.raises(asyncio.CancelledError):
         await watcher
-    _check_flight(summary, out)
+    # the sensor reaches the service through the broker too: an encounter that happens while
+    # the broker is down is never reported, so only one episode is certain here (and the
+    # obstacle must still be missed: no collision is checked by _check_flight)
+    _check_flight(summary, out, min_episodes=1)
     assert summary["bus"] == "mqtt"
     published = [r for r in read_flight_log(log_path) if r["kind"] == "transition"]
     assert published
