@@ -292,6 +292,11 @@ class PaperCost:
         with np.errstate(invalid="ignore"):
             return (a >= self._a_min) & (a <= self._a_max) & (arg > 0)
 
+    def _inside_1(self, a: float) -> bool:
+        """:meth:`_inside` for one Python float (the same IEEE double operations)."""
+        arg = (self._da - 2.0 * abs(a - self._a_best)) / self._da
+        return a >= self._a_min and a <= self._a_max and arg > 0
+
     def threat_cost(self, d_o: npt.ArrayLike, radius_m: float) -> FloatArray:
         """Eqs. (8)-(10) with ``B = exp(theta_r/(1-theta_r)) - 1``."""
         p = self.params
@@ -430,7 +435,7 @@ class PaperCost:
                 amin = a.min(axis=1)
                 amax = a.max(axis=1)
                 # all rows inside when the block's extremes are (interval property)
-                all_ok = bool(self._inside(np.array([amin.min(), amax.max()])).all())
+                all_ok = self._inside_1(float(amin.min())) and self._inside_1(float(amax.max()))
                 ok = None if all_ok else self._inside(amin) & self._inside(amax)
                 c_g = g[0, :, 0]
                 rows_g = np.arange(idx.size)
@@ -482,8 +487,9 @@ class PaperCost:
         *,
         complete: bool = True,
     ) -> tuple[FloatArray, Terms]:
-        """Total and terms. ``complete=False`` may leave F2 of infeasible paths partial (the
-        total is exact either way)."""
+        """Total and terms. ``complete=False`` may leave F2 and ``violations`` of infeasible
+        paths partial (``violations`` then counts at least one per failed segment instead of
+        every violating sample); the total is exact either way and equal bit for bit."""
         prm = self.params
         pts = assemble_path(nodes_agl, start_agl, goal_agl)
         np_ = pts.shape[0]
