@@ -96,6 +96,9 @@ def main() -> int:
                     "max_rss_mb": s["max_rss_mb"],
                     "min_obstacle_clearance_m": s["min_obstacle_clearance_m"],
                     "min_terrain_clearance_agl_m": s["min_terrain_clearance_agl_m"],
+                    "min_terrain_clearance_en_route_agl_m": s.get(
+                        "min_terrain_clearance_en_route_agl_m"
+                    ),
                     "avoidance_episodes": s["avoidance_episodes"],
                     "episodes": eps,
                     "background_replan": s.get("background_replan"),

@@ -97,12 +97,13 @@ def _run(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=1, default=str))
     else:
         clear = summary.get("min_obstacle_clearance_m")
+        terrain = summary.get("min_terrain_clearance_en_route_agl_m")
         print(
             f"demo {summary['outcome']}: success={summary['success']} "
             f"reached_goal={summary['reached_goal']} landed={summary['landed']} "
             f"avoidance_episodes={summary['avoidance_episodes']} "
             f"min_obstacle_clearance={clear} m "
-            f"min_terrain_clearance={summary.get('min_terrain_clearance_agl_m')} m "
+            f"min_terrain_clearance_en_route={terrain} m "
             f"sim_time={summary['sim_time_s']} s wall_time={summary['wall_time_s']} s\n"
             f"run directory: {args.out}"
         )
