@@ -69,7 +69,9 @@ class CbfController:
         try:
             import quadprog
         except ImportError:  # pragma: no cover - dependency declared in pyproject
-            raise CompanionError("the cbf method needs the 'quadprog' package") from None
+            raise CompanionError(
+                "the cbf method needs the 'quadprog' package (pip install 'companion[baselines]')"
+            ) from None
         from companion.avoidance.ecavf import FieldController
 
         self._qp = quadprog.solve_qp
