@@ -346,6 +346,23 @@ class Subscription:
         return await asyncio.wait_for(_next_valid(), timeout_s)
 
 
+def _encode_for_publish(
+    topic: str,
+    message: Message,
+    qos: int | None,
+    retain: bool | None,
+    qos_table: Mapping[MessageKind, int],
+    max_bytes: int,
+) -> tuple[bytes, int, bool]:
+    """What both buses do before sending a message: resolve QoS/retain, encode, and refuse a
+    payload receivers would reject as oversized."""
+    qos, retain = _resolve_qos_retain(topic, message, qos, retain, qos_table)
+    payload = encode_message(message)
+    if len(payload) > max_bytes:
+        raise ValueError(f"{len(payload)}-byte message exceeds max_bytes {max_bytes}")
+    return payload, qos, retain
+
+
 def _resolve_qos_retain(
     topic: str,
     message: Message | None,
@@ -414,12 +431,9 @@ class InProcessBus:
         qos: int | None = None,
         retain: bool | None = None,
     ) -> None:
-        qos, retain = _resolve_qos_retain(topic, message, qos, retain, self._qos_table)
-        payload = encode_message(message)
-        if len(payload) > self.validator.params.max_bytes:
-            raise ValueError(
-                f"{len(payload)}-byte message exceeds max_bytes {self.validator.params.max_bytes}"
-            )
+        payload, qos, retain = _encode_for_publish(
+            topic, message, qos, retain, self._qos_table, self.validator.params.max_bytes
+        )
         await self.publish_raw(topic, payload, qos=qos, retain=retain)
 
     async def publish_raw(

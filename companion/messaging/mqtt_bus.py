@@ -51,7 +51,7 @@ from companion.config import convert_struct, load_struct, packaged_params
 from companion.errors import ConfigError
 from companion.messaging.bus import (
     Subscription,
-    _resolve_qos_retain,
+    _encode_for_publish,
     status_topic,
     topic_matches,
     validate_topic,
@@ -333,12 +333,9 @@ class MqttBus:
         qos: int | None = None,
         retain: bool | None = None,
     ) -> None:
-        qos, retain = _resolve_qos_retain(topic, message, qos, retain, self.params.qos)
-        payload = encode_message(message)
-        if len(payload) > self.params.validation.max_bytes:
-            raise ValueError(
-                f"{len(payload)}-byte message exceeds max_bytes {self.params.validation.max_bytes}"
-            )
+        payload, qos, retain = _encode_for_publish(
+            topic, message, qos, retain, self.params.qos, self.params.validation.max_bytes
+        )
         await self.publish_raw(topic, payload, qos=qos, retain=retain)
 
     async def publish_raw(

@@ -80,7 +80,7 @@ from companion.service.avoider import Avoider
 from companion.service.params import ServiceParams
 from companion.service.planning_job import PlanJob, PlanOutcome, run_plan_job
 from companion.service.states import ServiceState, StateMachine, Transition
-from companion.service.threat import assess_threats, resume_index
+from companion.service.threat import ThreatAssessment, assess_threats, resume_index
 from companion.world.model import World, load_world
 
 __all__ = ["CompanionService", "ActiveMission"]
@@ -689,16 +689,7 @@ class CompanionService:
             c, vo, r, ids = self._current_tracks()
             if not ids:
                 continue
-            a = assess_threats(
-                p,
-                v,
-                c,
-                vo,
-                r,
-                influence_m=ap.influence_m,
-                horizon_s=ap.horizon_s,
-                uav_radius_m=self.avoider.vehicle.uav_radius_m,
-            )
+            a = self._assess(p, v, c, vo, r)
             self.min_obstacle_clearance_m = min(
                 self.min_obstacle_clearance_m, a.min_clearance_now_m
             )
@@ -714,6 +705,22 @@ class CompanionService:
                 self._avoid_task = asyncio.create_task(
                     self._avoid(threat_ids, detect_s), name="svc-avoid"
                 )
+
+    def _assess(
+        self, p: FloatArray, v: FloatArray, c: FloatArray, vo: FloatArray, r: FloatArray
+    ) -> ThreatAssessment:
+        """The closest-approach threat test with the service's influence and horizon."""
+        ap = self.params.avoidance
+        return assess_threats(
+            p,
+            v,
+            c,
+            vo,
+            r,
+            influence_m=ap.influence_m,
+            horizon_s=ap.horizon_s,
+            uav_radius_m=self.avoider.vehicle.uav_radius_m,
+        )
 
     def _track_terrain(self, p: FloatArray) -> None:
         ground = float(self.world.terrain.height_m(p[0], p[1]))
@@ -745,7 +752,7 @@ class CompanionService:
         min_clear = math.inf
         try:
             cmd, k, _, _ = self._avoid_step(k)
-            streamer.set_velocity_ned(*[float(x) for x in enu_to_ned(cmd)])
+            _send_enu(streamer, cmd)
             self.first_setpoint_latency_s.append(self.clock.now_s() - t0)
             engage = asyncio.create_task(v.start_offboard(streamer), name="svc-engage")
             period = 1.0 / ap.rate_hz
@@ -758,7 +765,7 @@ class CompanionService:
                     raise engage.exception()  # type: ignore[misc]
                 cmd, k, threat, clear = self._avoid_step(k)
                 min_clear = min(min_clear, clear)
-                streamer.set_velocity_ned(*[float(x) for x in enu_to_ned(cmd)])
+                _send_enu(streamer, cmd)
                 self.setpoints_sent += 1
                 if threat:
                     clear_since = None
@@ -812,7 +819,7 @@ class CompanionService:
         period = 1.0 / self.params.avoidance.rate_hz
         while True:
             cmd, k, _, _ = self._avoid_step(k)
-            streamer.set_velocity_ned(*[float(x) for x in enu_to_ned(cmd)])
+            _send_enu(streamer, cmd)
             await self.clock.sleep(period)
 
     async def _restore_cruise_speed(self) -> None:
@@ -827,7 +834,6 @@ class CompanionService:
     def _avoid_step(self, k: int) -> tuple[FloatArray, int, bool, float]:
         """Next ENU command toward waypoint ``k`` (advanced when passed), threat flag, clearance."""
         assert self.mission is not None
-        ap = self.params.avoidance
         pos = self._position_enu()
         assert pos is not None
         p, v = pos
@@ -839,16 +845,7 @@ class CompanionService:
         threat = False
         clear = math.inf
         if ids:
-            a = assess_threats(
-                p,
-                v,
-                c,
-                vo,
-                r,
-                influence_m=ap.influence_m,
-                horizon_s=ap.horizon_s,
-                uav_radius_m=self.avoider.vehicle.uav_radius_m,
-            )
+            a = self._assess(p, v, c, vo, r)
             threat = a.any
             clear = a.min_clearance_now_m
             self.min_obstacle_clearance_m = min(self.min_obstacle_clearance_m, clear)
@@ -1023,6 +1020,12 @@ class CompanionService:
                 await asyncio.wait_for(self._status_dirty.wait(), self.clock.to_wall_s(period))
             self._status_dirty.clear()
             await self._publish_status_now()
+
+
+def _send_enu(streamer: Any, cmd_enu_m_s: FloatArray) -> None:
+    """Hand an ENU velocity command to the setpoint streamer, which takes NED."""
+    vn, ve, vd = (float(x) for x in enu_to_ned(cmd_enu_m_s))
+    streamer.set_velocity_ned(vn, ve, vd)
 
 
 def _stop_process_pool(executor: concurrent.futures.Executor) -> None:
